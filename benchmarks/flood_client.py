@@ -35,7 +35,7 @@ from std_srvs.srv import Trigger
 
 from trms_afc.ros import messages
 from trms_afc.schema import interfaces
-from trms_afc.schema import parameters as P
+from trms_afc.schema import driver_parameters
 
 RELIABLE = messages.PUBLISHER_QOS[interfaces.RELIABLE]
 ODD = (math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -5e-324, 2.2250738585072014e-308)
@@ -112,7 +112,7 @@ def main(argv) -> int:
         elif mode == 'parameters':
             client = node.create_client(SetParameters, f'{interfaces.DRIVER}/set_parameters')
             client.wait_for_service(timeout_sec=10.0)
-            names = [s.name for s in P.DRIVER_PARAMS] + [
+            names = [s.name for s in driver_parameters.DRIVER_PARAMS] + [
                 'use_sim_time', 'start_type_description_service', 'not_a_parameter']
             pending = []
 

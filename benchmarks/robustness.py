@@ -41,7 +41,8 @@ from std_msgs.msg import Float64MultiArray
 
 from trms_afc.ros import messages
 from trms_afc.schema import interfaces
-from trms_afc.schema import parameters as P
+from trms_afc.schema import common
+from trms_afc.schema import driver_parameters
 
 RATE_HZ = 500.0
 AFTER_S = 5.0
@@ -65,7 +66,7 @@ class Probe:
                                       deep)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self.limit = P.find(P.DRIVER_PARAMS, 'u_limit').default
+        self.limit = common.find(driver_parameters.DRIVER_PARAMS, 'u_limit').default
 
     def _on_joint(self, msg) -> None:
         self.joint_times.append(time.monotonic())

@@ -1,5 +1,5 @@
-# Parameters of the trms_afc nodes with their defaults (the schema in
-# trms_afc/parameters.py). GENERATED: python -m trms_afc.schema.parameters --yaml
+# Parameters of the trms_afc nodes with their defaults (the schemas in
+# trms_afc/schema/). GENERATED: python -m trms_afc.schema.parameters --yaml
 # Load with: --ros-args --params-file config/trms_afc.yaml
 /**/trms_driver:
   ros__parameters:

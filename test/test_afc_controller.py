@@ -14,7 +14,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from trms_afc.schema import interfaces
-from trms_afc.schema import parameters as P
+from trms_afc.schema import controller_parameters
 from trms_afc.ros import messages
 from trms_afc.nodes.afc_controller import AfcController
 
@@ -43,7 +43,7 @@ def loop(harness):
 
 def test_every_gain_is_a_parameter(loop):
     controller = loop[0]
-    for spec in P.CONTROLLER_PARAMS:
+    for spec in controller_parameters.CONTROLLER_PARAMS:
         assert controller.get_parameter(spec.name).value == spec.default
 
 
@@ -141,7 +141,7 @@ def test_an_exception_in_a_callback_is_counted_not_raised(loop):
     def explode(*args):
         raise RuntimeError('core bug')
     controller.controller.step = explode
-    controller._guarded(controller._on_tick)()
+    controller.guard.wrap(controller._on_tick)()
     assert controller.counters['callback_errors'] == 1
 
 

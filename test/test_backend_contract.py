@@ -15,10 +15,11 @@ import time
 from fake_comedi import FakeComedi
 import pytest
 
-from trms_afc.schema import parameters
+from trms_afc.schema import common
+from trms_afc.schema import driver_parameters
 from trms_afc.rig.contract import Capabilities
 from trms_afc.rig.contract import DisturbanceInjection
-from trms_afc.schema.parameters import make_backend
+from trms_afc.schema.driver_parameters import make_backend
 from trms_afc.rig.contract import Reading
 from trms_afc.rig.contract import RigBackend
 from trms_afc.rig.contract import STATUS_KEYS
@@ -69,7 +70,7 @@ class Rig:
 
 def build(kind: str, tmp_path, monkeypatch, request, **overrides) -> Rig:
     """Build backend ``kind`` from the driver's parameter defaults with ``overrides``."""
-    values = dict(parameters.defaults(parameters.DRIVER_PARAMS), **overrides)
+    values = dict(common.defaults(driver_parameters.DRIVER_PARAMS), **overrides)
     values['hardware.stale_latency'] = 0.05  # a loaded test machine is no slow device
     if kind == 'sim':
         backend = make_backend('sim', params=values)

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from trms_afc.schema.parameters import make_backend
+from trms_afc.schema.driver_parameters import make_backend
 from trms_afc.rig.sim_backend import Pacer
 from trms_afc.rig.sim_backend import SimBackend
 from trms_afc.physics.sensing import SensingParams
@@ -136,8 +136,9 @@ def test_make_backend():
 
 
 def test_make_backend_builds_every_backend_from_the_driver_parameters():
-    from trms_afc.schema import parameters
-    values = dict(parameters.defaults(parameters.DRIVER_PARAMS), plant_dt=2e-3, u_limit=2.0)
+    from trms_afc.schema import common
+    from trms_afc.schema import driver_parameters
+    values = dict(common.defaults(driver_parameters.DRIVER_PARAMS), plant_dt=2e-3, u_limit=2.0)
     sim = make_backend('sim', params=values)
     assert sim.plant.dt == 2e-3 and sim.u_limit == 2.0
     assert make_backend('sim', params=values, plant_dt=1e-3).plant.dt == 1e-3

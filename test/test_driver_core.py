@@ -5,15 +5,15 @@ import time
 import pytest
 
 from trms_afc.rig.sim_backend import SimBackend
-from trms_afc.schema import parameters
+from trms_afc.schema import driver_parameters
 from trms_afc.safety.driver_core import DriverCore
 
 
 def _core():
-    values = {spec.name: spec.default for spec in parameters.DRIVER_PARAMS}
+    values = {spec.name: spec.default for spec in driver_parameters.DRIVER_PARAMS}
     backend = SimBackend()
     backend.open()
-    core = DriverCore(backend, parameters.driver_settings(values), log=lambda *a: None)
+    core = DriverCore(backend, driver_parameters.driver_settings(values), log=lambda *a: None)
     return core, values['slew_rate']
 
 

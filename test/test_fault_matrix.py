@@ -37,7 +37,8 @@ from std_srvs.srv import Trigger
 
 from trms_afc.rig import contract
 from trms_afc.tools import bringup
-from trms_afc.schema import parameters as P
+from trms_afc.schema import common
+from trms_afc.schema import parameters
 from trms_afc.ros import messages
 from trms_afc.nodes.afc_controller import AfcController
 from trms_afc.nodes.reference_generator import ReferenceGenerator
@@ -327,7 +328,7 @@ def test_row05_drops_bursts_reordered(harness):
         arrivals.append(time.monotonic())
         on_command(msg)
     driver._on_voltage_command = recorded
-    driver._command_sub.callback = driver._guarded(recorded)
+    driver._command_sub.callback = driver.guard.wrap(recorded)
     track = []
 
     def sample():
@@ -717,12 +718,12 @@ def test_row11_parameter_fuzzing(harness):
     @given(st.data())
     def fuzz(data):
         node = data.draw(st.sampled_from(nodes))
-        specs = P.SCHEMAS[node.get_name()]
+        specs = parameters.SCHEMAS[node.get_name()]
         spec = data.draw(st.sampled_from(specs))
         value = data.draw(_values(spec))
         before = dict(node.params)
-        expect = not spec.read_only and P.reject_reason(
-            specs, node.params, {spec.name: value}, P.CHECKS[node.get_name()]) is None
+        expect = not spec.read_only and common.reject_reason(
+            specs, node.params, {spec.name: value}, parameters.CHECKS[node.get_name()]) is None
         result = node.set_parameters([Parameter(spec.name, value=value)])[0]
         assert result.successful == expect, (spec.name, value, result.reason)
         counts['accepted' if expect else 'rejected'] += 1

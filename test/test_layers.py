@@ -110,6 +110,36 @@ def test_no_import_cycles():
     assert not cycles, '\n'.join(' -> '.join(c) for c in cycles)
 
 
+def reachable(start: str):
+    """Return every ``trms_afc`` module that importing ``start`` can load (local imports too)."""
+    edges = internal_edges()
+    seen, todo = set(), [start]
+    while todo:
+        for nxt in edges.get(todo.pop(), ()):
+            if nxt not in seen:
+                seen.add(nxt)
+                todo.append(nxt)
+    return seen
+
+
+# What a node must not load: the core it does not run. A reference generator needs no rig
+# and no controller, a controller no rig, a driver no controller; none the simulations.
+NOT_LOADED = {
+    'trms_afc.nodes.reference_generator': ('rig', 'simulation', 'tools', 'control.afc',
+                                           'control.pid', 'physics.wind'),
+    'trms_afc.nodes.afc_controller': ('rig', 'simulation', 'tools', 'physics.wind'),
+    'trms_afc.nodes.trms_driver': ('control', 'simulation', 'tools'),
+}
+
+
+@pytest.mark.parametrize('node', sorted(NOT_LOADED))
+def test_a_node_loads_only_the_core_it_runs(node):
+    loaded = reachable(node)
+    wrong = sorted(m for m in loaded
+                   for part in NOT_LOADED[node] if m[len('trms_afc.'):].startswith(part))
+    assert not wrong, f'{node} loads {wrong}'
+
+
 @pytest.mark.parametrize('source, expected', [
     ('import os\nfrom trms_afc.physics import plant\n',
      [('os', 1), ('trms_afc.physics', 2), ('trms_afc.physics.plant', 2)]),

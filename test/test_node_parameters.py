@@ -82,9 +82,8 @@ def test_a_value_out_of_range_is_one_line(name, ros_env):
 
 
 def _range(name: str, param: str) -> str:
-    from trms_afc.schema import parameters as P
-    specs = {'trms_driver': P.DRIVER_PARAMS, 'afc_controller': P.CONTROLLER_PARAMS,
-             'reference_generator': P.REFERENCE_PARAMS}[name]
+    from trms_afc.schema import parameters
+    specs = parameters.SCHEMAS[name]
     return next(s for s in specs if s.name == param).range_text
 
 

@@ -9,7 +9,8 @@ import yaml
 from trms_afc.physics import plant_file
 from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PRESETS
-from trms_afc.schema import parameters
+from trms_afc.schema import common
+from trms_afc.schema import driver_parameters
 from trms_afc.simulation.closed_loop import _params
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.scenario import from_dict
@@ -80,11 +81,11 @@ def test_a_scenario_loads_its_plant_file_beside_it_and_fails_early_on_a_bad_one(
 
 
 def test_the_simulated_driver_flies_a_plant_file_and_refuses_a_bad_one(tmp_path):
-    values = parameters.defaults(parameters.DRIVER_PARAMS)
+    values = common.defaults(driver_parameters.DRIVER_PARAMS)
     plant_file.write(tmp_path / 'rig.yaml', _rig(), 'paper')
     values['plant_file'] = str(tmp_path / 'rig.yaml')
-    backend = parameters.make_backend('sim', values)
+    backend = driver_parameters.make_backend('sim', values)
     assert asdict(backend.plant.params) == asdict(replace(_rig(), u_limit=values['u_limit']))
     values['plant_file'] = str(tmp_path / 'missing.yaml')
     with pytest.raises(ValueError, match='missing.yaml: cannot read the plant file'):
-        parameters.check_driver(values)
+        driver_parameters.check_driver(values)

@@ -7,7 +7,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from trms_afc.schema import parameters as P
+from trms_afc.schema import reference_parameters
 from trms_afc.ros import messages
 from trms_afc.nodes.reference_generator import ReferenceGenerator
 from trms_afc.simulation.closed_loop import PITCH_RANGE
@@ -27,7 +27,7 @@ def generator(harness):
 
 def test_parameters_declared_with_defaults(generator):
     node = generator[0]
-    for spec in P.REFERENCE_PARAMS:
+    for spec in reference_parameters.REFERENCE_PARAMS:
         assert node.get_parameter(spec.name).value == spec.default
 
 
@@ -72,7 +72,7 @@ def test_bad_parameters_rejected_with_a_reason(generator):
                   Parameter('prefilter_bandwidth', value='fast')):
         result = node.set_parameters([param])[0]
         assert not result.successful and result.reason, param.name
-    assert node.axes['pitch'].spec == P.DEFAULT_REFERENCES['pitch']
+    assert node.axes['pitch'].spec == reference_parameters.DEFAULT_REFERENCES['pitch']
 
 
 def test_restart_resets_the_reference_clock(generator):

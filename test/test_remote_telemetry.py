@@ -21,7 +21,9 @@ import sys
 
 import pytest
 
-from trms_afc.schema import parameters as P
+from trms_afc.schema import common
+from trms_afc.schema import driver_parameters
+from trms_afc.schema import reference_parameters
 
 HERE = Path(__file__).resolve().parent
 PROBE = HERE / 'remote_probe.py'
@@ -119,16 +121,17 @@ def test_a_second_host_receives_the_telemetry_and_can_call_services(hosts, ros_e
     assert blind['first_joint_state_s'] is None, 'LOCALHOST discovery must not see the rig'
     assert got['first_joint_state_s'] is not None, output
     rates = got['rates_hz']
-    loop_hz = P.find(P.DRIVER_PARAMS, 'rate_hz').default
-    reference_hz = P.find(P.REFERENCE_PARAMS, 'rate_hz').default
-    wind_hz = P.find(P.DRIVER_PARAMS, 'disturbance_rate_hz').default
+    loop_hz = common.find(driver_parameters.DRIVER_PARAMS, 'rate_hz').default
+    reference_hz = common.find(reference_parameters.REFERENCE_PARAMS, 'rate_hz').default
+    wind_hz = common.find(driver_parameters.DRIVER_PARAMS, 'disturbance_rate_hz').default
     # Rates as sent by a single-process rig on a loaded 2-core machine: most of each.
     assert rates['joint_states'] >= 0.6 * loop_hz, rates
     assert rates['reference'] >= 0.6 * reference_hz, rates
     assert rates['wind_speed'] >= 0.6 * wind_hz, rates
     assert rates['diagnostics'] >= 0.5, rates
     assert got['joint_states_with_effort'] == got['joint_states_counted']
-    assert 0.0 < got['effort_max_v'] <= P.find(P.DRIVER_PARAMS, 'u_limit').default
+    u_limit = common.find(driver_parameters.DRIVER_PARAMS, 'u_limit').default
+    assert 0.0 < got['effort_max_v'] <= u_limit
     assert got['service_available']
     assert [a[0] for a in got['enable_wind']] == [True, True], got['enable_wind']
     assert 'wind off' in got['enable_wind'][0][1] and 'wind on' in got['enable_wind'][1][1]

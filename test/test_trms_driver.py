@@ -16,7 +16,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 from std_srvs.srv import Trigger
 
-from trms_afc.schema import parameters as P
+from trms_afc.schema import driver_parameters
 from trms_afc.ros import messages
 from trms_afc.rig.emulator import Emulator
 from trms_afc.ros.node_parameters import ParameterError
@@ -37,7 +37,7 @@ def rig(harness):
 
 def test_every_parameter_is_declared_with_its_range(rig):
     driver = rig[0]
-    for spec in P.DRIVER_PARAMS:
+    for spec in driver_parameters.DRIVER_PARAMS:
         assert driver.get_parameter(spec.name).value == spec.default
         d = driver.describe_parameter(spec.name)
         assert d.read_only == spec.read_only and d.description == spec.description

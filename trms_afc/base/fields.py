@@ -57,6 +57,11 @@ def ranged(default, lo: Optional[float] = None, hi: Optional[float] = None, doc:
     return field(default=default, metadata={META: Range(lo, hi, (), doc)})
 
 
+def same_as(cls, name: str):
+    """Declare a field with the default, range and meaning of field ``name`` of ``cls``."""
+    return field(default=_default(cls, name), metadata={META: spec(cls, name)})
+
+
 def choice(default, options: Tuple, doc: str = ''):
     """Declare a dataclass field that takes one of ``options``."""
     return field(default=default, metadata={META: Range(choices=tuple(options), doc=doc)})

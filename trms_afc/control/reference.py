@@ -45,6 +45,14 @@ MULTISINE_PHASES = tuple(-math.pi * k * (k - 1) / len(MULTISINE_HARMONICS)
 
 
 @dataclass(frozen=True)
+class Shaping:
+    """The shaping filter of discontinuous references, shared by both controllers."""
+
+    prefilter_bandwidth: float = ranged(2.5, 0.05, 50.0, 'bandwidth of the 3rd-order '
+                                                         'reference prefilter [rad/s]')
+
+
+@dataclass(frozen=True)
 class ReferenceSpec:
     """One axis' raw reference: ``offset + amplitude * shape((t - start) / period)`` [rad]."""
 

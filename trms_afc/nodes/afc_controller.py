@@ -38,7 +38,6 @@ publishes nothing (the driver's watchdog stops the motors); the node keeps runni
 
 import math
 import time
-import traceback
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
@@ -47,13 +46,13 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from trms_afc.schema import interfaces
-from trms_afc.schema import parameters
+from trms_afc.schema import controller_parameters
 from trms_afc.ros import messages
 from trms_afc.safety import rules
 from trms_afc.control.controllers import make_controller
 from trms_afc.ros.node_parameters import declare_from_schema
 from trms_afc.ros.node_parameters import start_arguments
-from trms_afc.ros.executor import shut_down_under_us
+from trms_afc.ros.callbacks import CallbackGuard
 from trms_afc.ros.executor import spin_node
 from trms_afc.safety.rules import WatchdogStatus
 
@@ -74,8 +73,8 @@ class AfcController(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(interfaces.CONTROLLER, **node_kwargs)
-        self.params = declare_from_schema(self, parameters.CONTROLLER_PARAMS,
-                                          check=parameters.check_controller,
+        self.params = declare_from_schema(self, controller_parameters.CONTROLLER_PARAMS,
+                                          check=controller_parameters.check_controller,
                                           on_change=self._on_parameters,
                                           argv=start_arguments(node_kwargs))
         self.u_limit = self.params['u_limit']   # the driver's, once it reports it
@@ -95,7 +94,8 @@ class AfcController(Node):
         self._state_pub = messages.create_publisher(self, Float64MultiArray, '~/state')
         self._diagnostics_pub = messages.create_publisher(
             self, messages.DiagnosticArray, 'diagnostics')
-        g = self._guarded
+        self.guard = CallbackGuard(self, self._on_callback_error)
+        g = self.guard.wrap
         self._joint_sub = messages.create_subscription(
             self, JointState, 'joint_states', g(self._on_joint_state))
         self._reference_sub = messages.create_subscription(
@@ -108,25 +108,13 @@ class AfcController(Node):
         self.get_logger().info(
             f'{self.controller.kind} controller at {self.params["rate_hz"]:g} Hz')
 
-    def _guarded(self, callback):
-        return rules.guard(callback, self._on_callback_error)
-
-    def _on_callback_error(self, name: str, err: BaseException, args: tuple):
-        if shut_down_under_us(self.context):
-            return None
+    def _on_callback_error(self, name: str, err: BaseException) -> str:
         self.counters['callback_errors'] += 1
-        self.get_logger().error(f'exception in {name} (nothing published this time): '
-                                + ''.join(traceback.format_exception(err)).rstrip(),
-                                throttle_duration_sec=WARN_THROTTLE)
-        if len(args) == 2 and hasattr(args[1], 'success'):
-            args[1].success = False
-            args[1].message = f'{type(err).__name__}: {err}'
-            return args[1]
-        return None
+        return f'nothing published this time; {type(err).__name__}: {err}'
 
     def _make_controller(self):
         kind = self.params['controller']
-        return make_controller(kind, parameters.gains(self.params, kind), self.u_limit)
+        return make_controller(kind, controller_parameters.gains(self.params, kind), self.u_limit)
 
     def _parse(self, msg: JointState, topic: str, counter: str):
         axes, reason = messages.axes(msg)
@@ -248,7 +236,7 @@ class AfcController(Node):
             self.state_watchdog.timeout = self.params['state_timeout']
 
     def _set_gains(self, kind: str) -> None:
-        new = parameters.gains(self.params, kind)
+        new = controller_parameters.gains(self.params, kind)
         for axis, axis_gains in zip(self.controller.axes,
                                     (getattr(new, a) for a in interfaces.JOINT_NAMES)):
             axis.set_gains(axis_gains)

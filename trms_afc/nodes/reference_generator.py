@@ -24,13 +24,15 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from trms_afc.schema import interfaces
-from trms_afc.schema import parameters
+from trms_afc.physics.plant import ANGLE_RANGES
+from trms_afc.schema import reference_parameters
 from trms_afc.ros import messages
 from trms_afc.safety import rules
 from trms_afc.control.reference import AxisReference
 from trms_afc.control.reference import raw_reference
 from trms_afc.ros.node_parameters import declare_from_schema
 from trms_afc.ros.node_parameters import start_arguments
+from trms_afc.ros.callbacks import CallbackGuard
 from trms_afc.ros.executor import spin_node
 
 
@@ -39,32 +41,24 @@ class ReferenceGenerator(Node):
 
     def __init__(self, **node_kwargs):
         super().__init__(interfaces.REFERENCE, **node_kwargs)
-        self.params = declare_from_schema(self, parameters.REFERENCE_PARAMS,
-                                          check=parameters.check_reference,
+        self.params = declare_from_schema(self, reference_parameters.REFERENCE_PARAMS,
+                                          check=reference_parameters.check_reference,
                                           on_change=self._on_parameters,
                                           argv=start_arguments(node_kwargs))
         self.axes = {}
         for axis in interfaces.JOINT_NAMES:
-            spec = parameters.reference_spec(self.params, axis)
-            lo, hi = parameters.AXIS_RANGES[axis]
+            spec = reference_parameters.reference_spec(self.params, axis)
+            lo, hi = ANGLE_RANGES[axis]
             self.axes[axis] = AxisReference(spec, self.params['prefilter_bandwidth'],
                                             initial=min(max(raw_reference(spec, 0.0), lo), hi),
                                             limits=(lo, hi))
         self._start = time.monotonic()
         self._last_tick = self._start
         self._pub = messages.create_publisher(self, JointState, 'reference')
-        self.create_service(Trigger, '~/restart', rules.guard(self._on_restart, self._on_error))
-        self.create_timer(1.0 / self.params['rate_hz'],
-                          rules.guard(self._on_tick, self._on_error))
-
-    def _on_error(self, name: str, err: BaseException, args: tuple):
-        self.get_logger().error(f'exception in {name}: {type(err).__name__}: {err}',
-                                throttle_duration_sec=1.0)
-        if len(args) == 2 and hasattr(args[1], 'success'):
-            args[1].success = False
-            args[1].message = str(err)
-            return args[1]
-        return None
+        self.guard = CallbackGuard(self, lambda name, err: f'{type(err).__name__}: {err}')
+        g = self.guard.wrap
+        self.create_service(Trigger, '~/restart', g(self._on_restart))
+        self.create_timer(1.0 / self.params['rate_hz'], g(self._on_tick))
 
     def sample(self, now: float):
         """Return [(r, r', r'') per axis] at ``now``, positions clamped to the axis ranges."""
@@ -72,7 +66,7 @@ class ReferenceGenerator(Node):
         self._last_tick = now
         out = []
         for axis in interfaces.JOINT_NAMES:
-            lo, hi = parameters.AXIS_RANGES[axis]
+            lo, hi = ANGLE_RANGES[axis]
             r, dr, ddr, _ = self.axes[axis].sample(now - self._start, dt)
             if not (math.isfinite(dr) and math.isfinite(ddr)):
                 dr = ddr = 0.0
@@ -101,7 +95,7 @@ class ReferenceGenerator(Node):
     def _on_parameters(self, changes) -> None:
         for axis, ref in self.axes.items():
             if any(name.startswith(axis + '.') for name in changes):
-                ref.spec = parameters.reference_spec(self.params, axis)
+                ref.spec = reference_parameters.reference_spec(self.params, axis)
         if 'prefilter_bandwidth' in changes:
             for ref in self.axes.values():
                 ref.filter.bandwidth = self.params['prefilter_bandwidth']

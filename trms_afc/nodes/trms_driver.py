@@ -2,33 +2,20 @@
 ``trms_driver``: the rig (a ``rig`` backend) behind its safety rules, as a ROS node.
 
 The logic is ``safety.driver_core.DriverCore``; this node converts messages and calls it.
-The rig loop (``safety.rig_loop.RigLoop``, a thread of the node's own on the steady clock,
-not a ROS timer, so no executor or clock can hold it up) ticks at ``rate_hz``: the backend
-advances by the measured wall time since the last tick (the simulation runs as many fixed
-``plant_dt`` steps as that covers, catching up late ticks up to ``max_catch_up``), is read,
-checked and written, and the sensed ``joint_states`` are published (a sample the backend
-flags stale is not), with the voltages written to the rig in that tick, after every safety
-rule, as their effort (pitch: main motor, yaw: tail motor [V]). ``wind_speed`` and
-``disturbance`` are published at ``disturbance_rate_hz`` by a simulated rig.
-
-``~/estop`` (SetBool true) and ``estop`` (std_msgs/Bool true, for a hardware button bridge)
-latch ESTOP; ``~/reset`` (Trigger) releases ESTOP or FAULT unless the cause persists; false
-never releases anything. ``~/enable_wind`` (SetBool), ``~/gust`` and ``~/jerk`` (Trigger)
-inject disturbances, or answer success=false with the reason. ``diagnostics`` (about 1 Hz and
-at every state change) has the state and its reason, loop figures, counters, the applied
-voltages and the backend's counters. The wind, gust, jerk, sensing, pacing and safety
-parameters are live.
+The rig loop (``safety.rig_loop.RigLoop``: a thread of its own on the steady clock, not a
+ROS timer, so no executor or clock can hold it up) ticks at ``rate_hz``: the backend
+advances by the measured time, is read, checked and written, and ``joint_states`` carry the
+sensed angles with the voltages written in that tick as their effort. Topics, services and
+QoS: ``schema.interfaces``; parameters: ``schema.driver_parameters``; rules: ``docs/safety.md``.
 
 Whatever ends the node, ``halt(reason)`` writes 0 V first: ``main()``
 (``ros.executor.spin_node``) calls it on SIGINT / SIGTERM / SIGHUP before the executor, the
 node or rclpy are torn down, ``destroy_node`` starts with it, and an ``atexit`` hook calls
-it when the process ends any other way. Topics, services and QoS: ``schema.interfaces``;
-parameters: ``schema.parameters.DRIVER_PARAMS``; the rules: ``docs/safety.md``.
+it when the process ends any other way.
 """
 
 import atexit
 import time
-import traceback
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import rclpy.logging
@@ -42,19 +29,18 @@ from std_srvs.srv import Trigger
 
 from trms_afc.rig.contract import BackendError
 from trms_afc.ros import messages
-from trms_afc.ros.executor import shut_down_under_us
+from trms_afc.ros.callbacks import CallbackGuard
+from trms_afc.ros.callbacks import ThrottledLog
 from trms_afc.ros.executor import spin_node
 from trms_afc.ros.node_parameters import declare_from_schema
 from trms_afc.ros.node_parameters import start_arguments
-from trms_afc.safety import rules
 from trms_afc.safety.driver_core import DriverCore
 from trms_afc.safety.rig_loop import RigLoop
 from trms_afc.safety.rules import DriverState
 from trms_afc.schema import interfaces
-from trms_afc.schema import parameters
+from trms_afc.schema import driver_parameters
 
 DIAGNOSTICS_PERIOD = 1.0   # [s]
-WARN_THROTTLE = 1.0        # [s]
 STALL_LIMIT = 5.0          # [s] a rig loop that has not ticked this long is taken as hung
 LEVELS = {DriverState.ACTIVE: DiagnosticStatus.OK, DriverState.ESTOP: DiagnosticStatus.WARN,
           DriverState.FAULT: DiagnosticStatus.ERROR}
@@ -67,21 +53,23 @@ class TrmsDriver(Node):
         """Build the node and open the backend; ``run_loop=False`` leaves ticking to the caller."""
         super().__init__(interfaces.DRIVER, **node_kwargs)
         self.shutdown_trace = []    # (event, monotonic time [s]) of the way out, halt first
-        self._logged = {}           # throttle key -> monotonic time of its last message
-        self.params = declare_from_schema(self, parameters.DRIVER_PARAMS,
-                                          check=parameters.check_driver,
+        self.params = declare_from_schema(self, driver_parameters.DRIVER_PARAMS,
+                                          check=driver_parameters.check_driver,
                                           on_change=self._on_parameters,
                                           argv=start_arguments(node_kwargs))
         p = self.params
-        self.backend = parameters.make_backend(p['backend'], params=p)
-        self.core = DriverCore(self.backend, parameters.driver_settings(p), self._log,
+        self.backend = driver_parameters.make_backend(p['backend'], params=p)
+        self.core = DriverCore(self.backend, driver_parameters.driver_settings(p),
+                               ThrottledLog(self.get_logger()),
                                on_state_change=self._publish_diagnostics)
         self._joint_pub = messages.create_publisher(self, JointState, 'joint_states')
         self._wind_pub = messages.create_publisher(self, Float64, 'wind_speed')
         self._disturbance_pub = messages.create_publisher(self, Float64MultiArray, 'disturbance')
         self._diagnostics_pub = messages.create_publisher(
             self, messages.DiagnosticArray, 'diagnostics')
-        g = self._guarded
+        self.guard = CallbackGuard(self, self.core.fail, on_shutdown=self.core.stop_motors,
+                                   skipped=self._stopping)
+        g = self.guard.wrap
         self._command_sub = messages.create_subscription(
             self, Float64MultiArray, 'voltage_command', g(self._on_voltage_command))
         messages.create_subscription(self, Bool, 'estop', g(self._on_estop_msg))
@@ -100,52 +88,12 @@ class TrmsDriver(Node):
         atexit.register(self.halt, 'process exit')
         if run_loop:
             self.rig_loop.start()
-        self.get_logger().info(self.backend.capabilities().description)
         self.get_logger().info(
-            f'backend {self.backend.name} at {p["rate_hz"]:g} Hz, plant_dt {p["plant_dt"]:g} s, '
-            f'command_timeout {p["command_timeout"]:g} s, slew_rate {p["slew_rate"]:g} V/s')
+            f'{self.backend.capabilities().description}; {p["rate_hz"]:g} Hz, command_timeout '
+            f'{p["command_timeout"]:g} s, slew_rate {p["slew_rate"]:g} V/s')
 
-    def _log(self, level: str, text: str, key=None) -> None:
-        """Log for the core; at most one message a WARN_THROTTLE per ``key``."""
-        now = time.monotonic()
-        if key is not None:
-            if now - self._logged.get(key, -WARN_THROTTLE) < WARN_THROTTLE:
-                return
-            self._logged[key] = now
-        # One call site per severity: rclpy refuses a site whose severity changes.
-        if level == 'error':
-            self.get_logger().error(text)
-        elif level == 'warn':
-            self.get_logger().warn(text)
-        else:
-            self.get_logger().info(text)
-
-    def _guarded(self, callback):
-        """Wrap a callback: skipped once halted; an exception is 0 V and FAULT, never a crash."""
-        guarded = rules.guard(callback, self._on_callback_error)
-
-        def checked(*args):
-            if self.core.halted:
-                return self._failed_response(args, 'the driver is stopping')
-            return guarded(*args)
-        return checked
-
-    def _on_callback_error(self, name: str, err: BaseException, args: tuple):
-        if shut_down_under_us(self.context):
-            self.core.stop_motors()
-            return self._failed_response(args, 'shutting down')
-        reason = self.core.fail(name, err)
-        self.get_logger().error(''.join(traceback.format_exception(err)).rstrip(),
-                                throttle_duration_sec=WARN_THROTTLE)
-        return self._failed_response(args, reason)
-
-    @staticmethod
-    def _failed_response(args: tuple, message: str):
-        """Return a service callback's response (its 2nd argument) marked failed."""
-        if len(args) == 2 and hasattr(args[1], 'success'):
-            args[1].success, args[1].message = False, message
-            return args[1]
-        return None
+    def _stopping(self):
+        return 'the driver is stopping' if self.core.halted else None
 
     def running(self) -> bool:
         """Tell whether the rig loop runs and ticked within ``STALL_LIMIT`` (main() checks)."""
@@ -163,8 +111,6 @@ class TrmsDriver(Node):
         rclpy.logging.get_logger(self.get_logger().name).info(
             f'halt ({reason}): 0 V written, backend stopped (monotonic {stopped_at:.6f} s)'
             + ('' if locked else ' (a callback held the lock)'))
-
-    # -- callbacks: convert, call the core, publish ------------------------------------
 
     def _on_tick(self, now: float = None) -> None:
         # Stamped when the tick starts, i.e. when the rig is read, not when the publish
@@ -193,23 +139,18 @@ class TrmsDriver(Node):
 
     def _on_enable_wind(self, request, response):
         response.success, response.message = self.core.enable_wind(
-            request.data, lambda on: (f'wind {"on" if on else "off"} (mean '
-                                      f'{self.params["wind.mean_speed"]:g} m/s), ramping over '
-                                      f'{self.params["wind.ramp_time"]:g} s'))
+            request.data, driver_parameters.wind_params(self.params).describe)
         return response
 
     def _on_gust(self, request, response):
-        ok, g = self.core.inject('gust', lambda t: parameters.gust(self.params, t))
-        response.success = ok
-        response.message = (f'gust of +{g.speed:g} m/s over 2 x {g.length:g} m at '
-                            f't={g.time:.2f} s') if ok else g
-        return response
+        return self._inject('gust', driver_parameters.gust, response)
 
     def _on_jerk(self, request, response):
-        ok, j = self.core.inject('jerk', lambda t: parameters.jerk(self.params, t))
-        response.success = ok
-        response.message = (f'jerk of ({j.pitch_torque:g}, {j.yaw_torque:g}) N m for '
-                            f'{j.duration:g} s at t={j.time:.2f} s') if ok else j
+        return self._inject('jerk', driver_parameters.jerk, response)
+
+    def _inject(self, what: str, build, response):
+        ok, event = self.core.inject(what, lambda t: build(self.params, t))
+        response.success, response.message = ok, event.describe() if ok else event
         return response
 
     def _on_disturbance_tick(self) -> None:
@@ -226,18 +167,7 @@ class TrmsDriver(Node):
             message=message, level=LEVELS[state]))
 
     def _on_parameters(self, changes) -> None:
-        p = self.params
-
-        def changed(prefix):
-            return any(n.startswith(prefix) for n in changes)
-        self.core.configure(
-            command_timeout=p['command_timeout'] if 'command_timeout' in changes else None,
-            slew_rate=p['slew_rate'] if 'slew_rate' in changes else None,
-            soft_limits=parameters.soft_limits(p) if changed('soft_limits.') else None,
-            fault_limits=parameters.fault_limits(p) if changed('fault.') else None,
-            sensing=parameters.sensing_params(p) if changed('sensing.') else None,
-            wind=parameters.wind_params(p) if changed('wind.') else None,
-            max_catch_up=p['max_catch_up'] if 'max_catch_up' in changes else None)
+        self.core.configure(**driver_parameters.live_settings(self.params, changes))
 
     def destroy_node(self) -> None:
         """0 V on the rig first (``halt``), then stop the loop, release the rig and ROS."""

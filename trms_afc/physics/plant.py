@@ -21,6 +21,8 @@ from typing import Sequence
 
 import numpy as np
 
+from trms_afc.base.fields import ranged
+
 STATE_NAMES = ('pitch', 'pitch_rate', 'yaw', 'yaw_rate', 'tau_main', 'tau_tail', 'cross_state')
 N_STATES = len(STATE_NAMES)
 
@@ -67,7 +69,7 @@ class PlantParams:
     # Input m of (10): M1 [N m] (paper), or tau1 in the manual's machine units, i.e. as a
     # fraction of its steady value at full voltage k1*u_limit/T10 (``cross_input``).
     cross_from_tau: bool = False
-    u_limit: float = U_LIMIT    # motor voltage saturation [V]
+    u_limit: float = ranged(U_LIMIT, 0.1, 24.0, 'motor voltage saturation [V]')
     # Mechanical end stops (not in the paper; every rig has them): past an angle the beam
     # meets a stiff, critically damped stop. Outside the driver's soft stops (ANGLE_RANGES).
     end_stops: bool = True
@@ -95,6 +97,14 @@ def _all_lanes(value, check) -> bool:
     if isinstance(value, np.ndarray):
         return all(check(float(v)) for v in value.ravel())
     return check(value)
+
+
+@dataclass(frozen=True)
+class SimulatedRig:
+    """How a simulated rig runs (driver and scenarios alike): its step and its random seed."""
+
+    plant_dt: float = ranged(1e-3, 1e-4, 0.01, 'fixed RK4 step of the simulated plant [s]')
+    seed: int = ranged(0, 0, 2 ** 31 - 1, 'seed of turbulence and sensor noise')
 
 
 PRESETS = {

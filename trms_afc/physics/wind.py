@@ -53,6 +53,10 @@ class Gust:
         """Raise ValueError naming the first out-of-range field."""
         check(self, 'gust')
 
+    def describe(self) -> str:
+        """Say what this gust is, for a user."""
+        return f'gust of +{self.speed:g} m/s over 2 x {self.length:g} m at t={self.time:.2f} s'
+
 
 @dataclass
 class Jerk:
@@ -66,6 +70,11 @@ class Jerk:
     def validate(self) -> None:
         """Raise ValueError naming the first out-of-range field."""
         check(self, 'jerk')
+
+    def describe(self) -> str:
+        """Say what this jerk is, for a user."""
+        return (f'jerk of ({self.pitch_torque:g}, {self.yaw_torque:g}) N m for '
+                f'{self.duration:g} s at t={self.time:.2f} s')
 
 
 @dataclass
@@ -109,6 +118,11 @@ class WindParams:
     def validate(self) -> None:
         """Raise ValueError naming the first out-of-range parameter."""
         check(self, 'wind')
+
+    def describe(self, on: bool) -> str:
+        """Say what switching the fan ``on`` (or off) does, for a user."""
+        return (f'wind {"on" if on else "off"} (mean {self.mean_speed:g} m/s), ramping over '
+                f'{self.ramp_time:g} s')
 
 
 def drag_torques(speed: float, p: WindParams) -> Tuple[float, float]:

@@ -27,8 +27,9 @@ the same tests on each:
 ``DisturbanceInjection`` is the optional second protocol: wind, gusts, jerks and pacing,
 which only a simulated rig can be told (``rig.sim_backend.SimBackend``). The real rigs are
 ``rig.serial_backend.SerialBackend`` (microcontroller bridge, ``docs/hardware.md``) and
-``rig.comedi_backend.ComediBackend`` (Advantech PCI-1711). ``schema.parameters.make_backend``
-builds any of them from the driver's parameter values.
+``rig.comedi_backend.ComediBackend`` (Advantech PCI-1711).
+``schema.driver_parameters.make_backend`` builds any of them from the driver's parameter
+values.
 """
 
 from dataclasses import dataclass

@@ -1,7 +1,7 @@
 """
 Node parameters from a schema: declared once, with descriptors, checked on every change.
 
-``declare_from_schema`` declares every ``schema.parameters.ParamSpec`` of a node with a
+``declare_from_schema`` declares every ``base.fields.ParamSpec`` of a node with a
 ``ParameterDescriptor`` (description, range, read-only) and installs the node's one
 ``on_set_parameters`` callback, which refuses a wrong type, an out-of-range value, a bad
 choice or a change the core rejects, with the reason in ``SetParametersResult.reason``.
@@ -26,8 +26,8 @@ from trms_afc.base.fields import coerce
 from trms_afc.base.fields import expected
 from trms_afc.base.fields import validate
 
-from trms_afc.schema.parameters import ParamSpec
-from trms_afc.schema.parameters import reject_reason
+from trms_afc.base.fields import ParamSpec
+from trms_afc.schema.common import reject_reason
 
 PARAMETER_TYPES = {
     float: ParameterType.PARAMETER_DOUBLE,

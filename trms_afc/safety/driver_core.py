@@ -62,7 +62,7 @@ Log = Callable[[str, str, Optional[str]], None]
 
 @dataclass(frozen=True)
 class DriverSettings:
-    """What the driver core is configured with (``schema.parameters.driver_settings``)."""
+    """What the driver core is configured with (``schema.driver_parameters.driver_settings``)."""
 
     period: float                    # [s] of the rig loop
     u_limit: float                   # [V]

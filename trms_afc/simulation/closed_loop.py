@@ -22,6 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from trms_afc.base.fields import ranged
+from trms_afc.base.fields import same_as
 from trms_afc.control import afc
 from trms_afc.control import pid
 from trms_afc.control.controllers import make_controller
@@ -29,12 +30,14 @@ from trms_afc.physics import plant_file
 from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PITCH_RANGE
 from trms_afc.physics.plant import Plant
+from trms_afc.physics.plant import PlantParams
 from trms_afc.physics.plant import saturate
+from trms_afc.physics.plant import SimulatedRig
 from trms_afc.physics.plant import stack_params
-from trms_afc.physics.plant import U_LIMIT
 from trms_afc.physics.plant import YAW_RANGE
 from trms_afc.control.reference import AxisReference
 from trms_afc.control.reference import ReferenceSpec
+from trms_afc.control.reference import Shaping
 from trms_afc.physics.sensing import Sensor
 from trms_afc.physics.sensing import SensingParams
 from trms_afc.physics.wind import jerk_torques
@@ -55,8 +58,8 @@ class Scenario:
     plant_file: str = ''        # a plant file (trms_identify); replaces plant_preset if set
     plant_scale: Dict[str, float] = field(default_factory=dict)
     plant_overrides: Dict[str, float] = field(default_factory=dict)
-    plant_dt: float = ranged(1e-3, 1e-4, 0.01, 'fixed RK4 step of the simulated plant [s]')
-    u_limit: float = ranged(U_LIMIT, 0.1, 24.0, 'motor voltage saturation [V]')
+    plant_dt: float = same_as(SimulatedRig, 'plant_dt')
+    u_limit: float = same_as(PlantParams, 'u_limit')
     controllers: List[str] = field(default_factory=lambda: ['afc', 'pid'])
     control_period: float = ranged(2e-3, 1e-4, 0.1,
                                    'control period, a multiple of plant_dt [s]')
@@ -68,15 +71,14 @@ class Scenario:
     pid_gains: pid.PidGains = field(default_factory=pid.default_gains)
     reference_pitch: ReferenceSpec = field(default_factory=ReferenceSpec)
     reference_yaw: ReferenceSpec = field(default_factory=ReferenceSpec)
-    prefilter_bandwidth: float = ranged(2.5, 0.05, 50.0,
-                                        'bandwidth of the 3rd-order reference prefilter [rad/s]')
+    prefilter_bandwidth: float = same_as(Shaping, 'prefilter_bandwidth')
     wind: WindParams = field(default_factory=WindParams)
     wind_enabled: bool = False
     wind_on_time: float = ranged(0.0, 0.0, 3600.0, 'switch-on time of the wind [s]')
     wind_changes: List[WindChange] = field(default_factory=list)   # mean-speed schedule
     jerks: List[Jerk] = field(default_factory=list)
     sensing: SensingParams = field(default_factory=SensingParams)
-    seed: int = ranged(0, 0, 2 ** 31 - 1, 'seed of turbulence and sensor noise')
+    seed: int = same_as(SimulatedRig, 'seed')
     monte_carlo_variants: int = ranged(0, 0, 10000, 'Monte Carlo variants run beside the '
                                                     'nominal run (0: none)')
     monte_carlo_spread: float = ranged(0.2, 0.0, 0.9, 'Monte Carlo plant parameter spread, '

@@ -48,11 +48,13 @@ from std_srvs.srv import Trigger
 import yaml
 
 from trms_afc.schema import interfaces
+from trms_afc.schema import common
 from trms_afc.schema import parameters
 from trms_afc.tools import plot
 from trms_afc.ros import recording
 from trms_afc.tools import run_report
 from trms_afc.control.reference import KINDS
+from trms_afc.physics.plant import U_LIMIT
 from trms_afc.ros.executor import make_executor
 from trms_afc.ros.executor import shut_down_under_us
 from trms_afc.ros.executor import spin
@@ -83,7 +85,7 @@ def default_config() -> Path:
 def parse_args(argv=None) -> argparse.Namespace:
     """Parse the command line."""
     p = argparse.ArgumentParser(prog='trms_bringup', description=__doc__.split('\n')[1])
-    p.add_argument('--controller', choices=parameters.CONTROLLERS,
+    p.add_argument('--controller', choices=common.CONTROLLERS,
                    help='controller (default: the params file, afc)')
     p.add_argument('--wind', action=argparse.BooleanOptionalAction, default=True,
                    help='switch the wind on through ~/enable_wind at start (default: on)')
@@ -93,7 +95,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help='recorded seconds after the loop is closed; 0 = until Ctrl-C '
                         '(default: 30)')
     p.add_argument('--namespace', default='', metavar='NS', help='namespace of every node')
-    for axis in parameters.AXES:
+    for axis in common.AXES:
         p.add_argument(f'--{axis}-kind', choices=KINDS, help=f'{axis}.kind')
         for field in ('amplitude', 'period', 'offset', 'start'):
             p.add_argument(f'--{axis}-{field}', type=float, metavar='X', help=f'{axis}.{field}')
@@ -133,7 +135,7 @@ def overrides(args: argparse.Namespace) -> Dict[str, Dict[str, object]]:
         out[interfaces.CONTROLLER]['controller'] = args.controller
     if args.wind_speed is not None:
         out[interfaces.DRIVER]['wind.mean_speed'] = float(args.wind_speed)
-    for axis in parameters.AXES:
+    for axis in common.AXES:
         for field in ('kind', 'amplitude', 'period', 'offset', 'start'):
             value = getattr(args, f'{axis}_{field}')
             if value is not None:
@@ -146,13 +148,13 @@ def overrides(args: argparse.Namespace) -> Dict[str, Dict[str, object]]:
         if not (sep and eq) or node not in out:
             raise ValueError(f'--set {item!r}: expected NODE:NAME=VALUE with NODE one of '
                              f'{sorted(out)}')
-        spec = parameters.find(parameters.SCHEMAS[node], name)
+        spec = common.find(parameters.SCHEMAS[node], name)
         value = yaml.safe_load(text)
         if spec.type is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         out[node][name] = value
     for node, changes in out.items():
-        reason = parameters.reject_reason(parameters.SCHEMAS[node], {}, changes)
+        reason = common.reject_reason(parameters.SCHEMAS[node], {}, changes)
         if reason:
             raise ValueError(f'{node}: {reason}')
     return out
@@ -403,8 +405,7 @@ def _run_loop(args, executor, monitor, children, stop, recorder=None) -> int:
 
 
 def _u_limit(changes) -> float:
-    return changes[interfaces.DRIVER].get('u_limit', parameters.find(
-        parameters.DRIVER_PARAMS, 'u_limit').default)
+    return changes[interfaces.DRIVER].get('u_limit', U_LIMIT)
 
 
 def _report(args, monitor, changes, source: Optional[Path]):

@@ -26,7 +26,7 @@ from typing import Optional
 
 from rosbags.rosbag2 import ReaderError
 
-from trms_afc.schema import parameters
+from trms_afc.physics.plant import U_LIMIT
 from trms_afc.ros import recording
 from trms_afc.tools import run_report
 from trms_afc.tools.live import run_live
@@ -65,8 +65,7 @@ def plot_recording(path: Path, png: Optional[Path] = None, csv: Optional[Path] =
         kind = kind or recording.controller_kind(rec)
         stored = recording.u_limit(rec)
     if u_limit is None:
-        u_limit = stored if stored is not None else parameters.find(
-            parameters.DRIVER_PARAMS, 'u_limit').default
+        u_limit = stored if stored is not None else U_LIMIT
     return run_report.report(series, png, u_limit, title=title or f'{path.name} ({kind or "?"})',
                              csv=csv, kind=kind, log=log)
 
