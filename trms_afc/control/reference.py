@@ -169,8 +169,8 @@ class Prefilter:
     stays accurate and stable.
     """
 
-    def __init__(self, bandwidth: float = 2.5, initial: float = 0.0, max_step: float = 2e-3,
-                 limits: Tuple[float, float] = (-math.inf, math.inf)):
+    def __init__(self, bandwidth: float = Shaping.prefilter_bandwidth, initial: float = 0.0,
+                 max_step: float = 2e-3, limits: Tuple[float, float] = (-math.inf, math.inf)):
         if not (bandwidth > 0.0 and math.isfinite(bandwidth)):
             raise ValueError(f'prefilter bandwidth must be > 0 rad/s, got {bandwidth}')
         self.bandwidth = float(bandwidth)
@@ -219,8 +219,8 @@ class AxisReference:
     blend from the previous output (start, live changes) toward 0.
     """
 
-    def __init__(self, spec: ReferenceSpec, bandwidth: float = 2.5, initial: float = 0.0,
-                 limits: Tuple[float, float] = (-math.inf, math.inf)):
+    def __init__(self, spec: ReferenceSpec, bandwidth: float = Shaping.prefilter_bandwidth,
+                 initial: float = 0.0, limits: Tuple[float, float] = (-math.inf, math.inf)):
         spec.validate()
         self.limits = limits
         # Start from where the beam is (``initial``), not from the raw reference, so the
