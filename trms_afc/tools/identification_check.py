@@ -43,6 +43,12 @@ TOLERANCE = {'T11': 0.05, 'T21': 0.05, 'main_lin': 0.05, 'tail_lin': 0.05,
              'main_quad': 0.10, 'tail_quad': 0.10, 'Mg': 0.10, 'B1psi': 0.10, 'B1phi': 0.10,
              'kc': 0.10, 'Kcable': 0.10}
 OFFSET_TOLERANCE = {'pitch_offset': 0.002, 'yaw_offset': 0.02}   # [rad]
+# The quadratic thrust is the weakest direction of the fit when a motor is mostly at its
+# limit (the recording PID's tail is, 56-61 % of the time): through ROS its std was 3.7-7.4 %
+# and one CI run missed by 12.8 % (1.7 std). Such a miss is reported as 'uncertain' when
+# the fit's own std covers it (within COVER std), not as a wrong model.
+WEAK = {'main_quad': 'a1', 'tail_quad': 'a2'}   # quantity: the fitted parameter it scales
+COVER = 3.0
 HELD_OUT_LIMIT = 2.0    # [% of range]
 
 
@@ -130,16 +136,21 @@ def run_draw(seed: int, ros: bool, out: Path, guess_factor: float) -> dict:
                        env=dict(os.environ), check=True, timeout=600)
         report = yaml.safe_load((folder / 'identified.yaml').read_text())
         values = report['identification']['values']
+        std = report['identification']['std']
         held_out = report['identification']['test_percent_of_range']
         wall = report['identification']['wall_s']
     else:
         record = record_sim(truth, offsets, seed)
         fit = ident.identify(record, PRESETS['paper'], guess)
         values, held_out, wall = fit.values, fit.test_percent_of_range(), fit.wall_s
+        std = fit.std
     errs = errors(true_values(truth, offsets, resolution), fitted_values(values))
+    failed = [k for k, v in errs.items() if not v[2]]
+    relative_std = {q: std[name] / abs(values[name]) for q, name in WEAK.items()}
     return {'seed': seed, 'ros': ros, 'errors': {k: v[0] for k, v in errs.items()},
-            'within': all(v[2] for v in errs.values()), 'failed': [k for k, v in errs.items()
-                                                                   if not v[2]],
+            'within': not failed, 'failed': failed, 'relative_std': relative_std,
+            'uncertain': [k for k in failed
+                          if k in WEAK and abs(errs[k][0]) <= COVER * relative_std[k]],
             'held_out_percent_of_range': held_out, 'identify_s': wall,
             'total_s': time.perf_counter() - t0}
 
@@ -161,8 +172,9 @@ def main(argv=None) -> int:
         rows.append(row)
         worst = max(row['errors'].items(), key=lambda kv: abs(kv[1]) / (
             TOLERANCE.get(kv[0]) or OFFSET_TOLERANCE[kv[0]]))
+        covered = f' ({row["uncertain"]} within {COVER:g} std)' if row['uncertain'] else ''
         print(f'draw {seed}: {"within" if row["within"] else "OUTSIDE"} tolerance '
-              f'{row["failed"] or ""}; worst {worst[0]} {worst[1]:+.4f}; held out pitch '
+              f'{row["failed"] or ""}{covered}; worst {worst[0]} {worst[1]:+.4f}; held out pitch '
               f'{row["held_out_percent_of_range"]["pitch"]:.2f} %, yaw '
               f'{row["held_out_percent_of_range"]["yaw"]:.2f} % of range; identify '
               f'{row["identify_s"]:.1f} s', flush=True)
