@@ -136,7 +136,8 @@ def stop(process, log: Path) -> str:
     return log.read_text()
 
 
-def run_driver(probe: Probe, namespace: str, env: dict, seconds: float) -> list:
+def run_driver(probe: Probe, namespace: str, env: dict, seconds: float,
+               floods=FLOODS) -> list:
     """Flood the driver; return the table rows."""
     rows = []
     probe.spin(3.0)
@@ -144,8 +145,8 @@ def run_driver(probe: Probe, namespace: str, env: dict, seconds: float) -> list:
     probe.spin(seconds)
     rows.append({'what': 'nothing (baseline)', 'sent': 0,
                  'during_hz': probe.rate(probe.joint_times, start, time.monotonic())})
-    for i, mode in enumerate(FLOODS):
-        client = flood(mode, namespace, seconds, env, i)
+    for mode in floods:
+        client = flood(mode, namespace, seconds, env, FLOODS.index(mode))
         while client.poll() is None:
             probe.spin(0.1)
         count, start, end = sent(client)
@@ -198,6 +199,10 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--seconds', type=float, default=10.0, help='each flood (default 10)')
     parser.add_argument('--out', type=Path, help='write the figures as JSON here')
+    parser.add_argument('--floods', nargs='+', choices=FLOODS, default=FLOODS,
+                        help='the driver floods to run (default: all)')
+    parser.add_argument('--no-controller', action='store_true',
+                        help='skip the floods of the controller')
     args = parser.parse_args(argv)
     tmp = tempfile.mkdtemp(prefix='trms_robustness_')
     env = dict(os.environ, ROS_DOMAIN_ID=str(150 + os.getpid() % 60),
@@ -212,7 +217,7 @@ def main(argv=None) -> int:
     driver_log = Path(tmp) / 'trms_driver.log'
     driver = start_node('trms_driver', namespace, env, driver_log, f'rate_hz:={RATE_HZ}')
     try:
-        results['driver'] = run_driver(probe, namespace, env, args.seconds)
+        results['driver'] = run_driver(probe, namespace, env, args.seconds, args.floods)
     finally:
         log = stop(driver, driver_log)
     results['driver_alive_to_the_end'] = driver.returncode == 0
@@ -220,16 +225,18 @@ def main(argv=None) -> int:
     results['bad_applied_voltages'] = probe.bad_effort
     errors = [line for line in log.splitlines() if 'callback_errors' in line]
     results['driver_final_counters'] = errors[-1].split('counters ', 1)[-1] if errors else ''
-    controller_log = Path(tmp) / 'afc_controller.log'
-    controller = start_node('afc_controller', namespace, env, controller_log,
-                            f'rate_hz:={RATE_HZ}')
-    try:
-        probe.spin(3.0)
-        probe.bad_commands = 0   # the driver's floods published odd commands themselves
-        results['controller'] = run_controller(probe, namespace, env, args.seconds)
-    finally:
-        stop(controller, controller_log)
-    results['controller_alive_to_the_end'] = controller.returncode == 0
+    results['controller'], results['controller_alive_to_the_end'] = [], True
+    if not args.no_controller:
+        controller_log = Path(tmp) / 'afc_controller.log'
+        controller = start_node('afc_controller', namespace, env, controller_log,
+                                f'rate_hz:={RATE_HZ}')
+        try:
+            probe.spin(3.0)
+            probe.bad_commands = 0   # the driver's floods published odd commands themselves
+            results['controller'] = run_controller(probe, namespace, env, args.seconds)
+        finally:
+            stop(controller, controller_log)
+        results['controller_alive_to_the_end'] = controller.returncode == 0
     results['load_end'] = os.getloadavg()
     probe.node.destroy_node()
     rclpy.try_shutdown(context=context)

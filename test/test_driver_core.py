@@ -4,6 +4,9 @@ import time
 
 import pytest
 
+from trms_afc.physics.wind import Gust
+from trms_afc.physics.wind import Jerk
+from trms_afc.physics.wind import MAX_PENDING
 from trms_afc.rig.sim_backend import SimBackend
 from trms_afc.schema import driver_parameters
 from trms_afc.safety.driver_core import DriverCore
@@ -48,3 +51,15 @@ def test_a_tick_stamped_before_the_last_write_does_not_write_back_in_time():
     core.tick(stamped)
     assert core._last_write == after      # not stamped earlier than the last write
     assert core.applied == before         # and the slew limit got dt = 0: no change
+
+
+def test_a_storm_of_gusts_and_jerks_is_refused_past_max_pending():
+    core, _ = _core()
+    core.tick(time.monotonic())
+    assert core.enable_wind(True, lambda on: 'on')[0]
+    answers = [core.inject(what, lambda t: make(time=t + 10.0))
+               for what, make in (('gust', Gust), ('jerk', Jerk)) for _ in range(MAX_PENDING + 3)]
+    refused = [why for ok, why in answers if not ok]
+    assert len(refused) == 6 and all('already scheduled' in why for why in refused)
+    assert len(core.backend.jerks) == MAX_PENDING
+    assert core.counters['callback_errors'] == 0

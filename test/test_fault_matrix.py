@@ -35,6 +35,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 from std_srvs.srv import Trigger
 
+from trms_afc.base.fields import ParamSpec
 from trms_afc.rig import contract
 from trms_afc.tools import bringup
 from trms_afc.schema import common
@@ -51,6 +52,13 @@ PERIOD = 1.0 / 500.0      # [s] the driver's default tick
 SLEW = 100.0              # [V/s] slew_rate default
 LATE_MARGIN = 0.06        # [s] scheduling lateness allowed on this loaded 2-core VM
 SOAK_SECONDS = float(os.environ.get('TRMS_SOAK_SECONDS', '120'))
+# Fuzzing at scale (issue 15): TRMS_FUZZ_LONG=1 (scripts/fuzz_long.sh) runs rows 11, 12 and
+# 14 with 10 000 parameter sets, 100 000 messages and 100 000 service calls.
+FUZZ_LONG = os.environ.get('TRMS_FUZZ_LONG') == '1'
+PARAMETER_EXAMPLES = 10_000 if FUZZ_LONG else 300
+MESSAGE_EXAMPLES = 100_000 if FUZZ_LONG else 300
+STORM_CALLS = 100_000 if FUZZ_LONG else 3_000
+HUGE_EVERY = 1_000 if FUZZ_LONG else 100   # every so many examples, a 10^6-entry array too
 STREAM = messages.PUBLISHER_QOS['stream']
 RELIABLE = messages.PUBLISHER_QOS['reliable']
 
@@ -706,43 +714,61 @@ def _values(spec):
                      st.integers(-2 ** 63, 2 ** 63 - 1), st.booleans(), st.text(max_size=6))
 
 
+# rclpy's own parameters on every node, fuzzed beside the declared ones.
+STANDARD = [ParamSpec('use_sim_time', bool, False, read_only=True),
+            ParamSpec('start_type_description_service', bool, True, read_only=True)]
+DOCUMENTED_STATES = ('ACTIVE', 'ESTOP', 'FAULT')
+
+
 def test_row11_parameter_fuzzing(harness):
     nodes = [make_driver(harness),
              harness.add(AfcController(context=harness.context, namespace=harness.namespace)),
              harness.add(ReferenceGenerator(context=harness.context,
                                             namespace=harness.namespace))]
-    counts = {'accepted': 0, 'rejected': 0}
+    counts = {'accepted': 0, 'rejected': 0, 'standard': 0}
 
-    @settings(max_examples=150, deadline=None, derandomize=True,
+    @settings(max_examples=PARAMETER_EXAMPLES, deadline=None, derandomize=True,
               suppress_health_check=[HealthCheck.too_slow])
     @given(st.data())
     def fuzz(data):
         node = data.draw(st.sampled_from(nodes))
         specs = parameters.SCHEMAS[node.get_name()]
-        spec = data.draw(st.sampled_from(specs))
+        spec = data.draw(st.sampled_from(list(specs) + STANDARD))
         value = data.draw(_values(spec))
         before = dict(node.params)
-        expect = not spec.read_only and common.reject_reason(
-            specs, node.params, {spec.name: value}, parameters.CHECKS[node.get_name()]) is None
+        if spec in STANDARD:
+            # use_sim_time may only be set to what it is (False); the other is read-only.
+            expect = spec.name == 'use_sim_time' and value is False
+            counts['standard'] += 1
+        else:
+            expect = not spec.read_only and common.reject_reason(
+                specs, node.params, {spec.name: value},
+                parameters.CHECKS[node.get_name()]) is None
         result = node.set_parameters([Parameter(spec.name, value=value)])[0]
         assert result.successful == expect, (spec.name, value, result.reason)
         counts['accepted' if expect else 'rejected'] += 1
-        if expect:
+        if expect and spec not in STANDARD:
             assert node.params[spec.name] == value
-        else:
+        elif not expect:
             assert result.reason and node.params == before
+        assert not node.get_clock().ros_time_is_active
         node._on_tick()   # still runs with whatever was accepted
+        if node is nodes[0]:
+            assert nodes[0].core.safety.state.value in DOCUMENTED_STATES
+            assert all(math.isfinite(v) and abs(v) <= U_LIMIT for v in nodes[0].backend.u)
 
     fuzz()
     assert nodes[0].core.counters['callback_errors'] == 0
     assert nodes[1].counters['callback_errors'] == 0
-    assert counts['accepted'] > 0 and counts['rejected'] > 0
-    report('row 11', **counts)
+    assert counts['accepted'] > 0 and counts['rejected'] > 0 and counts['standard'] > 0
+    report('row 11', examples=PARAMETER_EXAMPLES, **counts)
 
 
 # --- row 12 -----------------------------------------------------------------------------
 
-FLOATS = st.floats(allow_nan=True, allow_infinity=True)
+FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                   st.sampled_from([5e-324, -5e-324, 2.2250738585072014e-308, 1e-310]))
+HUGE = Float64MultiArray(data=[1.0] * 1_000_000)
 NAMES = st.lists(st.sampled_from(['pitch', 'yaw', 'roll', '', 'PITCH']), max_size=4)
 
 
@@ -764,13 +790,20 @@ def test_row12_message_fuzzing(harness):
     controller._command_pub = recorder
     controller._on_joint_state(JointState(name=['pitch', 'yaw'], position=[0.0, 0.0]))
     controller._on_reference(JointState(name=['pitch', 'yaw'], position=[0.2, 0.1]))
-    counts = {'commands': 0, 'joint_states': 0}
+    counts = {'commands': 0, 'joint_states': 0, 'huge': 0}
+    huge_joint_state = JointState(name=['pitch', 'yaw'] * 500_000,
+                                  position=[0.1] * 1_000_000)
 
-    @settings(max_examples=300, deadline=None, derandomize=True)
+    @settings(max_examples=MESSAGE_EXAMPLES, deadline=None, derandomize=True,
+              suppress_health_check=[HealthCheck.too_slow])
     @given(st.lists(FLOATS, max_size=4), NAMES, st.lists(FLOATS, max_size=4),
            st.lists(FLOATS, max_size=4), st.lists(FLOATS, max_size=4),
            st.integers(0, 2 ** 31 - 1), st.integers(0, 999_999_999), st.booleans())
     def fuzz(volts, names, position, velocity, effort, sec, nanosec, as_reference):
+        if counts['commands'] % HUGE_EVERY == HUGE_EVERY - 1:
+            driver._on_voltage_command(HUGE)
+            controller._on_joint_state(huge_joint_state)
+            counts['huge'] += 1
         driver._on_voltage_command(Float64MultiArray(data=volts))
         driver._on_tick()
         u = driver.backend.u
@@ -791,11 +824,51 @@ def test_row12_message_fuzzing(harness):
     assert driver.core.safety.state.value == 'ACTIVE'
     assert driver.core.counters['callback_errors'] == 0
     assert controller.counters['callback_errors'] == 0
-    report('row 12', fuzzed_commands=counts['commands'],
+    assert counts['huge'] > 0
+    report('row 12', huge_arrays=counts['huge'], fuzzed_commands=counts['commands'],
            fuzzed_joint_states=counts['joint_states'], published=len(published),
            dropped_commands=driver.core.counters['dropped_commands'],
            dropped_joint_states=controller.counters['dropped_joint_states'],
            max_abs_published_V=max(max(abs(v) for v in d) for d in published))
+
+
+# --- row 14 -----------------------------------------------------------------------------
+
+def test_row14_service_storm(harness):
+    """Wind on/off, gusts, jerks, e-stops (service and topic), resets and commands, mixed."""
+    driver = make_driver(harness, fault__frozen_time=0.0)
+    rng = random.Random(14)
+    counts = {}
+    for i in range(STORM_CALLS):
+        what = rng.choice(('enable_wind', 'estop', 'reset', 'gust', 'jerk', 'estop_topic',
+                           'command'))
+        if what in ('enable_wind', 'estop'):
+            response = getattr(driver, f'_on_{what}')(SetBool.Request(data=rng.random() < 0.5),
+                                                      SetBool.Response())
+        elif what in ('reset', 'gust', 'jerk'):
+            response = getattr(driver, f'_on_{what}')(Trigger.Request(), Trigger.Response())
+        elif what == 'estop_topic':
+            driver._on_estop_msg(Bool(data=rng.random() < 0.3))
+            response = None
+        else:
+            driver._on_voltage_command(command([rng.uniform(-5, 5), rng.uniform(-5, 5)]))
+            response = None
+        if response is not None:
+            assert response.message, what    # an answer always says what happened, or why not
+            counts[f'{what}_ok' if response.success else f'{what}_refused'] = counts.get(
+                f'{what}_ok' if response.success else f'{what}_refused', 0) + 1
+        if i % 4 == 3:
+            driver._on_tick()
+        state = driver.core.safety.state.value
+        assert state in DOCUMENTED_STATES
+        u = driver.backend.u
+        assert all(math.isfinite(v) and abs(v) <= U_LIMIT for v in u), u
+        if state != 'ACTIVE':
+            assert tuple(u) == (0.0, 0.0), (state, u)
+    assert driver.core.counters['callback_errors'] == 0
+    assert counts.get('estop_ok', 0) > 0 and counts.get('reset_ok', 0) > 0
+    report('row 14', calls=STORM_CALLS, **dict(sorted(counts.items())),
+           estops=driver.core.counters['estops'])
 
 
 # --- row 13 -----------------------------------------------------------------------------

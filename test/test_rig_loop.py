@@ -1,5 +1,6 @@
 """The driver's rig loop: steady-clock deadlines, skips after a stall, prompt stop."""
 
+import os
 import sys
 import time
 
@@ -87,3 +88,40 @@ def test_start_lowers_the_gil_switch_interval_and_never_raises_it():
         loop.stop()
     finally:
         sys.setswitchinterval(before)
+
+
+def _policy_seen(priority):
+    seen = []
+    loop = RigLoop(0.005, lambda now: seen.append(os.sched_getscheduler(0)),
+                   priority=priority).start()
+    time.sleep(0.05)
+    assert loop.stop() and seen
+    return loop, seen
+
+
+def test_a_priority_gives_the_loop_thread_sched_fifo_or_says_why_not():
+    loop, seen = _policy_seen(5)
+    if loop.scheduling == 'SCHED_FIFO 5':
+        assert set(seen) == {os.SCHED_FIFO}
+    else:   # no CAP_SYS_NICE: normal scheduling, with the reason
+        assert loop.scheduling.startswith('normal (SCHED_FIFO 5 refused: ')
+        assert os.SCHED_FIFO not in seen
+    # Only the loop thread: the process' main thread keeps its policy.
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_a_refused_priority_still_ticks(monkeypatch):
+    def refuse(*args):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(os, 'sched_setscheduler', refuse)
+    loop, seen = _policy_seen(5)
+    assert loop.scheduling == ('normal (SCHED_FIFO 5 refused: [Errno 1] Operation not '
+                               'permitted)')
+    assert len(seen) >= 3
+
+
+def test_priority_zero_is_normal_and_out_of_range_is_refused():
+    loop, seen = _policy_seen(0)
+    assert loop.scheduling == 'normal' and set(seen) == {os.SCHED_OTHER}
+    with pytest.raises(ValueError, match='loop priority must be in'):
+        RigLoop(0.01, lambda now: None, priority=100)

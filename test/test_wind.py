@@ -15,6 +15,7 @@ from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import gust_speed
 from trms_afc.physics.wind import Jerk
 from trms_afc.physics.wind import jerk_torques
+from trms_afc.physics.wind import MAX_PENDING
 from trms_afc.physics.wind import smooth_ramp
 from trms_afc.physics.wind import WindModel
 from trms_afc.physics.wind import WindParams
@@ -233,3 +234,17 @@ def test_wind_lanes_equal_one_model_per_seed():
             assert torques[0][i] == w[0] and torques[1][i] == w[1]
             assert batch.speed[i] == m.speed
     assert len(set(batch.speed.tolist())) == 3               # the seeds differ
+
+
+def test_passed_gusts_are_dropped_and_at_most_max_pending_wait():
+    model = WindModel(WindParams(turbulence_intensity=0.0, ramp_time=0.0), seed=0)
+    model.set_enabled(True, 0.0)
+    for i in range(MAX_PENDING):
+        model.add_gust(Gust(time=0.1 * i, speed=1.0, length=0.5))
+    with pytest.raises(ValueError, match=f'{MAX_PENDING} gusts are already scheduled'):
+        model.add_gust(Gust(time=5.0, speed=1.0, length=0.5))
+    _speeds(model, 1e-3, 0.2)
+    assert len(model._gusts) == MAX_PENDING    # none has passed yet (each lasts 0.26 s)
+    _speeds(model, 1e-3, 1.0)
+    assert model._gusts == []
+    model.add_gust(Gust(time=5.0, speed=1.0, length=0.5))   # room again

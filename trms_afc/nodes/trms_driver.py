@@ -78,7 +78,7 @@ class TrmsDriver(Node):
         self.create_service(SetBool, '~/enable_wind', g(self._on_enable_wind))
         self.create_service(Trigger, '~/gust', g(self._on_gust))
         self.create_service(Trigger, '~/jerk', g(self._on_jerk))
-        self.rig_loop = RigLoop(1.0 / p['rate_hz'], g(self._on_tick),
+        self.rig_loop = RigLoop(1.0 / p['rate_hz'], g(self._on_tick), priority=p['loop_priority'],
                                 on_death=lambda err: self.halt(f'rig loop died: {err!r}'))
         self.create_timer(1.0 / p['disturbance_rate_hz'], g(self._on_disturbance_tick))
         self.create_timer(DIAGNOSTICS_PERIOD, g(self._publish_diagnostics))
@@ -163,7 +163,8 @@ class TrmsDriver(Node):
         state, message = self.core.state_message()
         self._diagnostics_pub.publish(messages.diagnostics(
             self, self.get_clock().now().to_msg(),
-            self.core.diagnostics_values(time.monotonic(), self.rig_loop.skipped),
+            self.core.diagnostics_values(time.monotonic(), self.rig_loop.skipped,
+                                         self.rig_loop.scheduling),
             message=message, level=LEVELS[state]))
 
     def _on_parameters(self, changes) -> None:

@@ -182,7 +182,10 @@ class WindModel:
             self._t_on = t
 
     def add_gust(self, gust: Gust) -> None:
-        """Schedule a 1-cosine gust."""
+        """Schedule a 1-cosine gust; ValueError if ``MAX_PENDING`` are already pending."""
+        if len(self._gusts) >= MAX_PENDING:
+            raise ValueError(f'{len(self._gusts)} gusts are already scheduled or blowing (at '
+                             f'most {MAX_PENDING}); try again when one has passed')
         self._gusts.append(gust)
 
     def _level(self, t: float) -> float:
@@ -203,10 +206,18 @@ class WindModel:
         speed = self.params.mean_speed + self._turbulence
         for g in self._gusts:
             speed += gust_speed(g, t, self._v_ref)
+        if self._gusts:
+            # A gust that has passed is dropped: every step would otherwise visit it again.
+            self._gusts = [g for g in self._gusts if (t - g.time) * self._v_ref < 2.0 * g.length]
         speed *= self._level(t)
         self.speed = speed
         self.torques = drag_torques(speed, self.params)
         return self.torques
+
+
+# Gusts (or jerks) scheduled or under way at once; a storm of ~/gust calls beyond it is
+# refused, so it cannot make each plant step visit thousands of them.
+MAX_PENDING = 8
 
 
 def gust_speed(g: Gust, t: float, mean_speed: float) -> float:

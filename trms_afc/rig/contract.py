@@ -143,10 +143,10 @@ class DisturbanceInjection(Protocol):
         """Change the wind live."""
 
     def add_gust(self, gust) -> None:
-        """Schedule a gust (its time is simulated time)."""
+        """Schedule a gust (simulated time); ValueError, changing nothing, if too many wait."""
 
     def add_jerk(self, jerk) -> None:
-        """Schedule a torque pulse (its time is simulated time)."""
+        """Schedule a torque pulse (simulated time); ValueError, as ``add_gust``."""
 
     def set_max_catch_up(self, seconds: float) -> None:
         """Change how much simulated time one late tick may catch up [s]."""

@@ -22,6 +22,7 @@ from trms_afc.physics.sensing import SensingParams
 from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import jerk_torques
 from trms_afc.physics.wind import Jerk
+from trms_afc.physics.wind import MAX_PENDING
 from trms_afc.physics.wind import WindModel
 from trms_afc.physics.wind import WindParams
 from trms_afc.rig.contract import Capabilities
@@ -202,5 +203,8 @@ class SimBackend:
         self.wind.add_gust(gust)
 
     def add_jerk(self, jerk: Jerk) -> None:
-        """Schedule a torque pulse; its ``time`` is simulated time."""
+        """Schedule a torque pulse (simulated ``time``); ValueError if too many are pending."""
+        if len(self.jerks) >= MAX_PENDING:
+            raise ValueError(f'{len(self.jerks)} jerks are already scheduled or under way (at '
+                             f'most {MAX_PENDING}); try again when one has passed')
         self.jerks.append(jerk)

@@ -360,7 +360,10 @@ class DriverCore:
             if what == 'gust' and not rig.wind_enabled:
                 return False, 'the wind is off: call ~/enable_wind first'
             event = make(rig.time)
-            (rig.add_gust if what == 'gust' else rig.add_jerk)(event)
+            try:
+                (rig.add_gust if what == 'gust' else rig.add_jerk)(event)
+            except ValueError as err:     # too many pending: refused, nothing changes
+                return False, str(err)
             return True, event
 
     # -- live settings -----------------------------------------------------------------
@@ -395,7 +398,8 @@ class DriverCore:
                    DriverState.FAULT: s.fault_reason}[s.state]
         return s.state, f'{s.state.value}: {message}'
 
-    def diagnostics_values(self, now: float, skipped_ticks: int = 0) -> Dict[str, object]:
+    def diagnostics_values(self, now: float, skipped_ticks: int = 0,
+                           loop_scheduling: str = '') -> Dict[str, object]:
         """Return the key/values of one diagnostics status, restarting the window figures."""
         with self.lock:
             rate, longest = self.loop.window(now)
@@ -410,6 +414,7 @@ class DriverCore:
             self._max_command_age = 0.0
             values.update(self.counters)
             values['skipped_ticks'] = skipped_ticks
+            values['loop_scheduling'] = loop_scheduling
             status = dict(self.backend.status())
             rig = self.disturbances
             if rig is not None:

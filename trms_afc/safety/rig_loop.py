@@ -8,6 +8,14 @@ loop falls more than one period behind (the process was descheduled) it does not
 of ticks to catch up: it skips to the next deadline from now and counts the skipped ones;
 the backend catches up the plant time itself (``rig.sim_backend.Pacer``).
 
+On a 2-core machine a flood from another process also takes CPU time, and a loop thread
+at normal priority then waits its turn behind the executor's and the middleware's threads.
+With ``priority`` > 0 the loop thread asks for ``SCHED_FIFO`` at that priority, so it runs
+as soon as its deadline comes (a tick is short and the loop always sleeps between ticks, so
+it cannot starve the machine; the kernel also keeps 5 % for others). Without the right
+(``CAP_SYS_NICE``, e.g. not root) the loop runs at normal priority and ``scheduling`` says
+so, with the reason.
+
 A loop that dies (a tick raised past its guard) calls ``on_death``: without ticks nothing
 checks the watchdog, so its owner must stop the rig. ``stop()`` wakes the loop at once (it
 waits on an Event, not in a sleep) and can be called from any thread, a signal path
@@ -20,6 +28,7 @@ raises it), whoever embeds the loop: a node's ``main()``, the launcher's in-proc
 test.
 """
 
+import os
 import sys
 import threading
 import time
@@ -33,11 +42,15 @@ class RigLoop:
     """Call ``tick(now)`` every ``period`` s in a thread until ``stop()``."""
 
     def __init__(self, period: float, tick: Callable[[float], None], name: str = 'rig_loop',
-                 on_death: Callable[[BaseException], None] = None):
+                 on_death: Callable[[BaseException], None] = None, priority: int = 0):
         """Tick every ``period`` s; ``on_death(error)`` runs if a tick ends the loop."""
         if not period > 0.0:
             raise ValueError(f'loop period must be > 0 s, got {period}')
+        if not 0 <= priority <= 99:
+            raise ValueError(f'loop priority must be in [0, 99], got {priority}')
         self.period = float(period)
+        self.priority = int(priority)
+        self.scheduling = 'not started'   # what the loop thread got (diagnostics)
         self.tick = tick
         self.on_death = on_death
         self.last_tick = time.monotonic()   # when the last tick started [s, monotonic]
@@ -71,7 +84,19 @@ class RigLoop:
             self._thread.join(timeout)
         return not self._thread.is_alive()
 
+    def _set_scheduling(self) -> None:
+        if self.priority == 0:
+            self.scheduling = 'normal'
+            return
+        try:
+            # pid 0: the calling thread only, not the process.
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+            self.scheduling = f'SCHED_FIFO {self.priority}'
+        except (OSError, AttributeError) as err:
+            self.scheduling = f'normal (SCHED_FIFO {self.priority} refused: {err})'
+
     def _run(self) -> None:
+        self._set_scheduling()
         deadline = time.monotonic()
         try:
             while not self._stop.is_set():
