@@ -1,9 +1,9 @@
 """
 A hostile or careless client in its own process, for ``benchmarks.robustness``.
 
-``python -m benchmarks.flood_client MODE NAMESPACE SECONDS SEED`` sends as fast as one
-Python process can for SECONDS once it is ready, then prints ``SENT n FROM t0 TO t1``
-(monotonic times of the flood). Modes:
+``python -m benchmarks.flood_client MODE NAMESPACE SECONDS SEED [RATE]`` sends as fast as
+one Python process can (or RATE a second) for SECONDS once it is ready, then prints
+``SENT n FROM t0 TO t1`` (monotonic times of the flood). Modes:
 
 * ``commands``: ``voltage_command`` with normal values, NaN, inf, 1e308, denormals, wrong
   lengths and, every 1000th, an array of 10^6 entries (reliable, depth 10, like
@@ -78,6 +78,7 @@ def wait_for_answers(node, pending: list, most: int, end: float) -> None:
 def main(argv) -> int:
     """Flood for the given seconds; print how many were sent."""
     mode, namespace, seconds, seed = argv[1], argv[2], float(argv[3]), int(argv[4])
+    rate = float(argv[5]) if len(argv) > 5 else 0.0     # [1/s], 0: as fast as it can
     rng = random.Random(seed)
     window = {'start': None, 'end': None}   # set once the client is ready
     rclpy.init()
@@ -137,6 +138,10 @@ def main(argv) -> int:
         window['start'] = time.monotonic()
         window['end'] = window['start'] + seconds
         while time.monotonic() < window['end']:
+            if rate:
+                wait = window['start'] + sent / rate - time.monotonic()
+                if wait > 0.0:
+                    time.sleep(wait)
             send()
             sent += 1
         window['end'] = time.monotonic()

@@ -48,6 +48,10 @@ RATE_HZ = 500.0
 AFTER_S = 5.0
 DRIVER_STATES = {'ACTIVE', 'ESTOP', 'FAULT'}
 FLOODS = ('commands', 'services', 'parameters')
+# The issue's table: commands at 2 000, 10 000 and 30 000 a second, then each flood as fast as
+# one client can.
+DEFAULT_FLOODS_TEXT = ('commands@2000', 'commands@10000', 'commands@30000', 'commands', 'services',
+                       'parameters')
 
 
 class Probe:
@@ -56,20 +60,30 @@ class Probe:
     def __init__(self, context, namespace: str):
         self.node = Node('robustness_probe', namespace=namespace, context=context)
         deep = QoSProfile(depth=1000, reliability=messages.SUBSCRIPTION_QOS.reliability)
-        self.joint_times, self.command_times = [], []
+        # joint_states by arrival here, and by their stamps (the driver's own tick times,
+        # turned into this machine's monotonic time): a probe that lags behind a flood
+        # still sees the driver's rate in the stamps.
+        self.joint_times, self.stamp_times, self.command_times = [], [], []
+        self._wall_minus_monotonic = time.time() - time.monotonic()
         self.bad_effort = self.bad_commands = 0
         self.states = set()
         self.node.create_subscription(JointState, 'joint_states', self._on_joint, deep)
-        self.node.create_subscription(Float64MultiArray, 'voltage_command', self._on_command,
-                                      deep)
         self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diagnostics,
                                       deep)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.limit = common.find(driver_parameters.DRIVER_PARAMS, 'u_limit').default
 
+    def watch_commands(self) -> None:
+        """Count ``voltage_command`` too (not during the driver's floods: it would be one)."""
+        deep = QoSProfile(depth=1000, reliability=messages.SUBSCRIPTION_QOS.reliability)
+        self.node.create_subscription(Float64MultiArray, 'voltage_command', self._on_command,
+                                      deep)
+
     def _on_joint(self, msg) -> None:
         self.joint_times.append(time.monotonic())
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.stamp_times.append(stamp - self._wall_minus_monotonic)
         if len(msg.effort) != 2 or not all(math.isfinite(v) and abs(v) <= self.limit
                                            for v in msg.effort):
             self.bad_effort += 1
@@ -108,11 +122,28 @@ def start_node(module: str, namespace: str, env: dict, log: Path, *params):
         return subprocess.Popen(args, env=env, stdout=out, stderr=subprocess.STDOUT)
 
 
-def flood(mode: str, namespace: str, seconds: float, env: dict, seed: int):
-    """Start a flood client; return the process."""
+def flood(mode: str, namespace: str, seconds: float, env: dict, seed: int, rate: float = 0.0):
+    """Start a flood client (``rate`` a second, 0: as fast as it can); return the process."""
     return subprocess.Popen([sys.executable, '-m', 'benchmarks.flood_client', mode, namespace,
-                             str(seconds), str(seed)], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+                             str(seconds), str(seed), str(rate)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def parse_flood(text: str):
+    """Return (mode, rate) of ``commands`` or ``commands@2000`` (rate 0: as fast as it can)."""
+    mode, _, rate = text.partition('@')
+    if mode not in FLOODS:
+        raise argparse.ArgumentTypeError(f'{mode!r} is not one of {", ".join(FLOODS)}')
+    try:
+        value = float(rate) if rate else 0.0
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'rate {rate!r} of {text!r} is not a number')
+    if not (value >= 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f'rate of {text!r} must be >= 0')
+    return mode, value
+
+
+DEFAULT_FLOODS = [parse_flood(text) for text in DEFAULT_FLOODS_TEXT]
 
 
 def sent(process):
@@ -136,24 +167,26 @@ def stop(process, log: Path) -> str:
     return log.read_text()
 
 
-def run_driver(probe: Probe, namespace: str, env: dict, seconds: float,
-               floods=FLOODS) -> list:
+def run_driver(probe: Probe, namespace: str, env: dict, seconds: float, floods) -> list:
     """Flood the driver; return the table rows."""
     rows = []
     probe.spin(3.0)
     start = time.monotonic()
     probe.spin(seconds)
     rows.append({'what': 'nothing (baseline)', 'sent': 0,
-                 'during_hz': probe.rate(probe.joint_times, start, time.monotonic())})
-    for mode in floods:
-        client = flood(mode, namespace, seconds, env, FLOODS.index(mode))
+                 'during_hz': probe.rate(probe.stamp_times, start, time.monotonic()),
+                 'received_hz': probe.rate(probe.joint_times, start, time.monotonic())})
+    for mode, rate in floods:
+        client = flood(mode, namespace, seconds, env, FLOODS.index(mode), rate)
         while client.poll() is None:
             probe.spin(0.1)
         count, start, end = sent(client)
         probe.spin(AFTER_S)
-        rows.append({'what': mode, 'sent': count, 'sent_per_s': count / seconds,
-                     'during_hz': probe.rate(probe.joint_times, start, end),
-                     'after_hz': probe.rate(probe.joint_times, end + 1.0, time.monotonic())})
+        rows.append({'what': f'{mode} at {rate:g}/s' if rate else mode, 'sent': count,
+                     'sent_per_s': count / seconds,
+                     'during_hz': probe.rate(probe.stamp_times, start, end),
+                     'received_hz': probe.rate(probe.joint_times, start, end),
+                     'after_hz': probe.rate(probe.stamp_times, end + 1.0, time.monotonic())})
     # use_sim_time, the trap of the issue: must be refused, the loop must not stop.
     client = probe.node.create_client(SetParameters, f'{interfaces.DRIVER}/set_parameters')
     client.wait_for_service(timeout_sec=10.0)
@@ -167,7 +200,7 @@ def run_driver(probe: Probe, namespace: str, env: dict, seconds: float,
     probe.spin(seconds)
     rows.append({'what': 'use_sim_time = true', 'sent': 1,
                  'refused': not result.successful, 'reason': result.reason,
-                 'after_hz': probe.rate(probe.joint_times, start, time.monotonic())})
+                 'after_hz': probe.rate(probe.stamp_times, start, time.monotonic())})
     return rows
 
 
@@ -199,8 +232,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--seconds', type=float, default=10.0, help='each flood (default 10)')
     parser.add_argument('--out', type=Path, help='write the figures as JSON here')
-    parser.add_argument('--floods', nargs='+', choices=FLOODS, default=FLOODS,
-                        help='the driver floods to run (default: all)')
+    parser.add_argument('--floods', nargs='+', type=parse_flood, default=DEFAULT_FLOODS,
+                        help='the driver floods to run, MODE or MODE@RATE (default: '
+                             f'{" ".join(DEFAULT_FLOODS_TEXT)})')
+    parser.add_argument('--driver-param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='a parameter of the flooded driver, e.g. loop_priority:=0')
     parser.add_argument('--no-controller', action='store_true',
                         help='skip the floods of the controller')
     args = parser.parse_args(argv)
@@ -215,7 +251,9 @@ def main(argv=None) -> int:
     probe = Probe(context, namespace)
     results = {'rate_hz': RATE_HZ, 'seconds': args.seconds, 'load_start': os.getloadavg()}
     driver_log = Path(tmp) / 'trms_driver.log'
-    driver = start_node('trms_driver', namespace, env, driver_log, f'rate_hz:={RATE_HZ}')
+    driver = start_node('trms_driver', namespace, env, driver_log, f'rate_hz:={RATE_HZ}',
+                        *args.driver_param)
+    results['driver_params'] = args.driver_param
     try:
         results['driver'] = run_driver(probe, namespace, env, args.seconds, args.floods)
     finally:
@@ -231,8 +269,8 @@ def main(argv=None) -> int:
         controller = start_node('afc_controller', namespace, env, controller_log,
                                 f'rate_hz:={RATE_HZ}')
         try:
+            probe.watch_commands()
             probe.spin(3.0)
-            probe.bad_commands = 0   # the driver's floods published odd commands themselves
             results['controller'] = run_controller(probe, namespace, env, args.seconds)
         finally:
             stop(controller, controller_log)
@@ -260,8 +298,8 @@ def table(r: dict) -> str:
     """Format the figures as Markdown."""
     lines = [f'driver at {r["rate_hz"]:g} Hz, floods of {r["seconds"]:g} s, load average '
              f'{r["load_start"][0]:.2f} at start, {r["load_end"][0]:.2f} at end', '',
-             '| what was sent (from another process) | sent | joint_states during | after |',
-             '|---|---|---|---|']
+             '| what was sent (from another process) | sent | joint_states during (by stamp) '
+             '| received here during | after (by stamp) |', '|---|---|---|---|---|']
     for row in r['driver']:
         what = row['what']
         if 'refused' in row:
@@ -269,7 +307,7 @@ def table(r: dict) -> str:
         rate = f'{row["sent"]} ({row["sent_per_s"]:.0f}/s)' if 'sent_per_s' in row else (
             str(row['sent']) if row['sent'] else '')
         lines.append(f'| {what} | {rate} | {_f(row.get("during_hz"))} Hz | '
-                     f'{_f(row.get("after_hz"))} Hz |')
+                     f'{_f(row.get("received_hz"))} Hz | {_f(row.get("after_hz"))} Hz |')
     lines += ['', f'driver: alive to the end {r["driver_alive_to_the_end"]}, controller: '
                   f'{r["controller_alive_to_the_end"]}; driver states seen '
                   f'{r["driver_states_seen"]}, applied voltages beyond the limit or not finite '

@@ -113,7 +113,10 @@ def test_the_robustness_benchmark_runs(tmp_path, ros_env):
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
     doc = json.loads(out.read_text())
-    assert [row['what'] for row in doc['driver']][1:4] == ['commands', 'services', 'parameters']
+    assert [row['what'] for row in doc['driver']][1:7] == [
+        'commands at 2000/s', 'commands at 10000/s', 'commands at 30000/s', 'commands',
+        'services', 'parameters']
     assert doc['driver'][-1]['refused'] and 'steady clock' in doc['driver'][-1]['reason']
     assert doc['bad_applied_voltages'] == 0 and doc['driver_alive_to_the_end']
-    assert '| what was sent (from another process) |' in done.stdout
+    assert '| what was sent (from another process) | sent | joint_states during (by stamp) |' \
+        in done.stdout
