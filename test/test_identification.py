@@ -1,10 +1,12 @@
 """The identification core: what it can tell apart, how it cuts a record, what it recovers."""
 
 from dataclasses import replace
+import math
 
 import numpy as np
 import pytest
 
+from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import Plant
 from trms_afc.physics.plant import PRESETS
 from trms_afc.simulation import identification as ident
@@ -93,3 +95,21 @@ def test_a_drawn_plant_is_recovered_from_a_wrong_start():
     row = check.run_draw(7, ros=False, out=None, guess_factor=1.4)
     assert row['within'], row
     assert max(row['held_out_percent_of_range'].values()) <= check.HELD_OUT_LIMIT
+
+
+def test_a_fit_stuck_above_restart_rmse_is_done_again_from_the_base():
+    truth, offsets = check.draw(3)
+    record = check.record_sim(truth, offsets, 3, duration=30.0)
+    guess = make_params('paper', {n: 1.4 for n in check.DRAWN})
+    quick = ident.FitSettings(max_nfev=2)      # stopped early: far from the noise floor
+    base = PRESETS['paper']
+    plain = ident.identify(record, base, guess, replace(quick, restart_rmse=math.inf))
+    assert not plain.restarted and max(plain.train_rmse.values()) > quick.restart_rmse
+    from_base = ident.identify(record, base, None, quick)
+    chosen = ident.identify(record, base, guess, replace(quick, restart_rmse=0.0))
+
+    def cost(fit):
+        return sum(v * v for v in fit.train_rmse.values())
+    best = min((plain, from_base), key=cost)
+    assert chosen.values == best.values
+    assert chosen.restarted == (best is from_base)

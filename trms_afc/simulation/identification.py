@@ -154,6 +154,11 @@ class FitSettings:
     train_fraction: float = 0.75  # the first part is fitted, the rest held out
     rate_window: float = 0.1     # [s] half width of the local cubic fit giving start rates
     max_nfev: int = 60           # most least-squares iterations
+    # [rad] a fit from a guess that leaves more than this RMS on an axis (a good one is at
+    # the encoder's noise, about 1 mrad) is taken for a local minimum and done again from the
+    # base preset; the better of the two is kept. One CI run stuck at 6.8 mrad on yaw, with
+    # the tail's quadratic thrust still at its 1.4 x start.
+    restart_rmse: float = 2e-3
     step: float = 1e-4           # forward-difference step of the Jacobian [optimizer units]
 
 
@@ -332,6 +337,7 @@ class FitResult:
     start: Dict[str, float]
     segments: Dict[str, float]         # train / test segment counts, gap_s: time in gaps
     train_start_rates: np.ndarray = None  # (segments, 2) fitted start-rate corrections
+    restarted: bool = False            # fitted again from the base (``restart_rmse``)
 
     def test_percent_of_range(self) -> Dict[str, float]:
         """Held-out RMS error per axis in % of the axis' range."""
@@ -444,13 +450,22 @@ def identify(record: Record, base: PlantParams, guess: Optional[PlantParams] = N
     params = replace(base, **{k: v for k, v in values.items() if k not in OFFSETS})
     test_rmse = ({axis: math.nan for axis in AXES} if not test_starts else
                  _rmse(Problem(record, base, settings, test_starts), values))
-    return FitResult(values=values, std=std, params=params,
-                     train_rmse=_rmse(train, values, start_rates[None]),
-                     test_rmse=test_rmse, iterations=int(sol.nfev), evaluations=counts['sets'],
-                     wall_s=time.perf_counter() - t0, start=start,
-                     segments={'train': n_seg, 'test': len(test_starts),
-                               'gap_s': _gap_seconds(record)},
-                     train_start_rates=start_rates)
+    fit = FitResult(values=values, std=std, params=params,
+                    train_rmse=_rmse(train, values, start_rates[None]),
+                    test_rmse=test_rmse, iterations=int(sol.nfev), evaluations=counts['sets'],
+                    wall_s=time.perf_counter() - t0, start=start,
+                    segments={'train': n_seg, 'test': len(test_starts),
+                              'gap_s': _gap_seconds(record)},
+                    train_start_rates=start_rates)
+    worst = max(fit.train_rmse.values())
+    if guess is None or guess == base or not worst > settings.restart_rmse:
+        return fit
+    if log is not None:
+        log(f'  train RMS {1e3 * worst:.1f} mrad is above {1e3 * settings.restart_rmse:g} '
+            'mrad: fitting again from the base preset')
+    again = replace(identify(record, base, None, settings, log), restarted=True,
+                    wall_s=time.perf_counter() - t0)
+    return min((fit, again), key=lambda f: sum(v * v for v in f.train_rmse.values()))
 
 
 def traces(record: Record, base: PlantParams, values: Dict[str, float],

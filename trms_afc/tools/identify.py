@@ -170,15 +170,18 @@ def main(argv=None) -> int:
     if fit.segments['gap_s']:
         print(f'{fit.segments["gap_s"]:.2f} s of the run lie in gaps between samples longer '
               f'than {1e3 * ident.MAX_GAP:g} ms; no segment crosses them')
+    again = ' (fitted again from the base preset: the guess left a local minimum)' \
+        if fit.restarted else ''
     print(f'{fit.iterations} iterations, {fit.evaluations} simulated parameter sets, '
-          f'{fit.wall_s:.1f} s')
+          f'{fit.wall_s:.1f} s{again}')
     report = {'source': str(args.path), 'duration_s': float(record.t[-1]),
               'values': {k: float(v) for k, v in fit.values.items()},
               'std': {k: float(v) for k, v in fit.std.items()},
               'thrust_per_volt': ident.thrust_per_volt(fit.values, base),
               'train_rmse_rad': fit.train_rmse, 'test_rmse_rad': fit.test_rmse,
               'test_percent_of_range': pct, 'segments': fit.segments,
-              'settings': dict(settings.__dict__), 'wall_s': fit.wall_s}
+              'settings': dict(settings.__dict__), 'wall_s': fit.wall_s,
+              'restarted_from_base': fit.restarted}
     plant_file.write(args.out, fit.params, args.base, report)
     png = args.figure or args.out.with_suffix('.png')
     plot_fit(ident.traces(record, base, fit.values, settings, fit.train_start_rates), png,
