@@ -183,9 +183,7 @@ class WindModel:
 
     def add_gust(self, gust: Gust) -> None:
         """Schedule a 1-cosine gust; ValueError if ``MAX_PENDING`` are already pending."""
-        if len(self._gusts) >= MAX_PENDING:
-            raise ValueError(f'{len(self._gusts)} gusts are already scheduled or blowing (at '
-                             f'most {MAX_PENDING}); try again when one has passed')
+        check_room(self._gusts, 'gusts')
         self._gusts.append(gust)
 
     def _level(self, t: float) -> float:
@@ -218,6 +216,13 @@ class WindModel:
 # Gusts (or jerks) scheduled or under way at once; a storm of ~/gust calls beyond it is
 # refused, so it cannot make each plant step visit thousands of them.
 MAX_PENDING = 8
+
+
+def check_room(pending: list, what: str) -> None:
+    """Raise ValueError, naming ``what``, if ``pending`` holds ``MAX_PENDING`` already."""
+    if len(pending) >= MAX_PENDING:
+        raise ValueError(f'{len(pending)} {what} are already scheduled or under way (at most '
+                         f'{MAX_PENDING}); try again when one has passed')
 
 
 def gust_speed(g: Gust, t: float, mean_speed: float) -> float:

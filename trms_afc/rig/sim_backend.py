@@ -19,10 +19,10 @@ from trms_afc.physics.plant import PlantParams
 from trms_afc.physics.plant import saturate
 from trms_afc.physics.sensing import Sensor
 from trms_afc.physics.sensing import SensingParams
+from trms_afc.physics.wind import check_room
 from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import jerk_torques
 from trms_afc.physics.wind import Jerk
-from trms_afc.physics.wind import MAX_PENDING
 from trms_afc.physics.wind import WindModel
 from trms_afc.physics.wind import WindParams
 from trms_afc.rig.contract import Capabilities
@@ -204,7 +204,5 @@ class SimBackend:
 
     def add_jerk(self, jerk: Jerk) -> None:
         """Schedule a torque pulse (simulated ``time``); ValueError if too many are pending."""
-        if len(self.jerks) >= MAX_PENDING:
-            raise ValueError(f'{len(self.jerks)} jerks are already scheduled or under way (at '
-                             f'most {MAX_PENDING}); try again when one has passed')
+        check_room(self.jerks, 'jerks')
         self.jerks.append(jerk)
