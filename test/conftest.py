@@ -24,7 +24,7 @@ MULTIPROCESS = {'test_bringup', 'test_fault_matrix', 'test_identify', 'test_inte
                 'test_remote_telemetry', 'test_shutdown_stress', 'test_benchmarks'}
 SLOW = {'test_integration', 'test_shutdown_stress', 'test_benchmarks', 'test_bringup',
         'test_identify', 'test_identification', 'test_experiments', 'test_fault_matrix',
-        'test_remote_telemetry'}
+        'test_remote_telemetry', 'test_firmware'}
 
 
 def pytest_collection_modifyitems(config, items):
