@@ -5,7 +5,7 @@
   ros__parameters:
     backend: 'sim'  # sim / serial / comedi
     rate_hz: 500.0  # [10, 2000]
-    loop_priority: 10  # [0, 99]
+    loop_priority: 0  # [0, 99]
     plant_dt: 0.001  # [0.0001, 0.01]
     plant_preset: 'paper'  # paper / manual
     plant_file: ''

@@ -79,10 +79,11 @@ DRIVER_PARAMS = (
               description='rig backend (rig.contract.BACKEND_NAMES)'),
     ParamSpec('rate_hz', float, 500.0, 10.0, 2000.0, read_only=True,
               description='stepping and joint_states publishing rate [Hz]'),
-    ParamSpec('loop_priority', int, 10, 0, 99, read_only=True,
-              description='SCHED_FIFO priority of the rig loop thread, so floods from other '
-                          'processes cannot take its CPU time (0: normal scheduling; without '
-                          'CAP_SYS_NICE it runs normal, diagnostics loop_scheduling says why)'),
+    ParamSpec('loop_priority', int, 0, 0, 99, read_only=True,
+              description='SCHED_FIFO priority of the rig loop thread, e.g. 10 on a rig PC, '
+                          'so floods from other processes cannot take its CPU time (0: normal '
+                          'scheduling; without CAP_SYS_NICE it runs normal, diagnostics '
+                          'loop_scheduling says why)'),
 ) + field_specs(SimulatedRig, '', ('plant_dt',), read_only=True) + (
     ParamSpec('plant_preset', str, 'paper', choices=tuple(PRESETS), read_only=True,
               description='plant parameter set (plant.PRESETS)'),
