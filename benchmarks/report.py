@@ -6,16 +6,16 @@ from typing import List
 # What limits a goal when it is missed, and what would move it (see the profile section).
 LIMITS = {
     'AFC step / simple-pid step': (
-        'The AFC and PID steps are compiled (numba), and the work of an AFC step is about 0.3 '
-        'us per axis; the rest is the call into numba: its dispatcher checks the type of '
-        'every argument, about 0.5 us plus 0.05 us per argument here (an empty compiled '
-        'function of 14 arguments costs 1.25 us, of 1 argument 0.54 us), and a kernel of one '
-        'axis takes 14. simple-pid is about 0.65 us of scalar Python per axis. Fewer '
-        'arguments (the states of an axis packed in one array), or a C extension called '
-        'without a type dispatch (Cython), would move it.'),
+        'The AFC and PID steps are compiled (numba); the work of an AFC step is about 0.3 '
+        'us per axis, the rest is the call into numba, whose dispatcher checks the type of '
+        'every argument (an empty compiled function of 14 arguments costs 0.5-1.25 us here, '
+        'of 1 argument 0.13-0.5 us). One rig steps both axes in one call of 11 arguments '
+        '(afc_pair: nine floats and one buffer per axis holding its states, gains and '
+        'terms). simple-pid is about 0.65-0.8 us of scalar Python per axis. This virtual '
+        'machine varies by tens of per cent between runs.'),
     'PID step / simple-pid step': (
-        'As for the AFC: the PID kernel does less work than simple-pid, but one call into '
-        'numba with 12 arguments costs more than all of simple-pid.'),
+        'As for the AFC: one call (pid_pair) for both axes, whose dispatch costs about as '
+        'much as the work.'),
     'single': (
         'A 60 s run is one compiled kernel (simulation.loop.run_steps) plus, per segment of '
         '3 s, the wind, references and noise; about 1.4 us per plant step with the AFC. This '

@@ -1,12 +1,15 @@
 """What every controller axis shares (``control.axis``): the input screening, for AFC and PID."""
 
+from dataclasses import replace
 import math
 
 import pytest
 
 from trms_afc.control.afc import AfcAxis
+from trms_afc.control.afc import AfcTwoAxisController
 from trms_afc.control.pid import PidAxis
 from trms_afc.control.pid import PidAxisGains
+from trms_afc.control.pid import PidTwoAxisController
 
 DT = 0.01
 REF = (0.1, 0.0, 0.0)
@@ -42,3 +45,51 @@ def test_controller_recovers_after_one_nan_angle(kind):
     # A positive error must again give a positive, finite command (not 0 V for ever).
     assert AXES[kind][1](axis, terms)
     assert terms.u > 0.0
+
+
+def _drive(ctrl, steps: int = 400):
+    """Step ``ctrl`` through references, a NaN, live gains, a lower limit and a freeze."""
+    out = []
+    gains = ctrl.axes[0].gains
+    for k in range(steps):
+        t = k * DT
+        pitch = 0.05 * math.sin(t) if k != 37 else math.nan
+        ref_pitch = (0.1 * math.sin(0.5 * t), 0.05 * math.cos(0.5 * t), 0.0)
+        ref_yaw = (0.3, 0.0, 0.0)
+        if k == 100:
+            ctrl.set_u_limit(1.0)
+        if k == 150:
+            if isinstance(gains, PidAxisGains):
+                ctrl.axes[0].set_gains(PidAxisGains(kp=3.0, ki=1.0, kd=0.2,
+                                                    derivative_cutoff_hz=9.0))
+            else:
+                ctrl.axes[0].set_gains(replace(gains, observer_bandwidth=12.0, gamma=9.0))
+        if k == 200:
+            ctrl.freeze(True)
+        if k == 260:
+            ctrl.freeze(False)
+        if k == 300:
+            ctrl.reset()
+        u, terms = ctrl.step(pitch, 0.2 * math.cos(t), ref_pitch, ref_yaw, DT)
+        out.append((u, terms[0], terms[1]))
+    return out, [axis.rejected_inputs for axis in ctrl.axes]
+
+
+@pytest.mark.parametrize('kind', ('afc', 'pid'))
+def test_one_rig_pair_step_equals_each_axis_on_its_own(kind):
+    make = {'afc': AfcTwoAxisController, 'pid': PidTwoAxisController}[kind]
+    paired = make()
+    alone = make()
+    alone._pair = None        # each axis through its own ``advance``
+    assert paired._pair is not None
+    got, got_rejected = _drive(paired)
+    want, want_rejected = _drive(alone)
+    assert got == want
+    assert got_rejected == want_rejected == [1, 0]
+    assert max(abs(u) for (u_main, u_tail), _, _ in got[100:] for u in (u_main, u_tail)) <= 1.0
+
+
+@pytest.mark.parametrize('kind', ('afc', 'pid'))
+def test_lanes_controller_steps_each_axis(kind):
+    make = {'afc': AfcTwoAxisController, 'pid': PidTwoAxisController}[kind]
+    assert make(lanes=3)._pair is None

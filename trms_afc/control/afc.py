@@ -127,6 +127,20 @@ AFC_GAIN_COLUMNS = ('lam', 'gamma', 'sigma', 'eta', 'sigma_eps', 'chi', 'beta', 
 (_LAM, _GAMMA, _SIGMA, _ETA, _SIGMA_EPS, _CHI, _BETA, _E_SCALE, _DE_SCALE, _THETA_MAX,
  _EPS_MAX, _OBSERVER, _E_MAX) = range(len(AFC_GAIN_COLUMNS))
 TERM_NAMES = tuple(AxisTerms.__slots__)
+# Rows of an axis' buffer (``ControllerAxis``): Theta, eps_hat, the observer's values and
+# started flag, the gains, the terms, then the settings.
+_P_THETA = 0
+_P_EPS = _P_THETA + _N_RULES
+_P_OBSERVED = _P_EPS + 1
+_P_STARTED = _P_OBSERVED + 3
+_P_GAINS = _P_STARTED + 1
+_P_TERMS = _P_GAINS + len(AFC_GAIN_COLUMNS)
+_P_U_LIMIT = _P_TERMS + len(TERM_NAMES)
+_P_ADAPTING = _P_U_LIMIT + 1
+_P_MAX_STEP = _P_ADAPTING + 1
+_P_REJECTED = _P_MAX_STEP + 1
+PACK_ROWS = _P_REJECTED + 1
+_P_U = _P_TERMS + TERM_NAMES.index('u')
 
 
 @kernel
@@ -229,14 +243,27 @@ def afc_lanes(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u
 
 
 @kernel
-def afc_one(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u_limit,
-            adapting, max_step, terms):
-    """As ``afc_lanes`` for one rig (lane 0) with scalar inputs."""
-    if not inputs_ok(angle, r0, r1, r2, dt):
-        return 1
-    _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u_limit,
-              adapting, max_step, terms, 0)
-    return 0
+def afc_one(angle, r0, r1, r2, dt, pack):
+    """
+    As ``afc_lanes`` for one rig with scalar inputs, its arrays in one buffer ``pack``.
+
+    Counts a rejected sample in the buffer; returns the command [V].
+    """
+    if inputs_ok(angle, r0, r1, r2, dt):
+        _afc_lane(angle, r0, r1, r2, dt, pack[_P_THETA:_P_EPS], pack[_P_EPS],
+                  pack[_P_OBSERVED:_P_STARTED], pack[_P_STARTED], pack[_P_GAINS:_P_TERMS],
+                  pack[_P_U_LIMIT, 0], pack[_P_ADAPTING, 0] != 0.0, pack[_P_MAX_STEP, 0],
+                  pack[_P_TERMS:_P_U_LIMIT], 0)
+    else:
+        pack[_P_REJECTED, 0] += 1.0
+    return pack[_P_U, 0]
+
+
+@kernel
+def afc_pair(pitch, rp0, rp1, rp2, yaw, ry0, ry1, ry2, dt, pack_pitch, pack_yaw):
+    """Step both axes of one rig (``afc_one``); return (u_main, u_tail) [V]."""
+    return (afc_one(pitch, rp0, rp1, rp2, dt, pack_pitch),
+            afc_one(yaw, ry0, ry1, ry2, dt, pack_yaw))
 
 
 class AfcAxis(ControllerAxis):
@@ -249,20 +276,31 @@ class AfcAxis(ControllerAxis):
 
     Terms = AxisTerms
     U_ROW = TERM_NAMES.index('u')
+    U_LIMIT_ROW = _P_U_LIMIT
+    ADAPTING_ROW = _P_ADAPTING
+    REJECTED_ROW = _P_REJECTED
 
     def __init__(self, gains: AfcAxisGains = None, u_limit: float = U_LIMIT, lanes: int = None):
         self.gains = gains or AfcAxisGains()
         self.gains.validate()
-        self.u_limit = float(u_limit)
         self.lanes = lane_count(lanes)
         n = self.lanes or 1
-        self.observer = AccelerationObserver(self.gains.observer_bandwidth, lanes=self.lanes)
-        self._theta = np.zeros((_N_RULES, n))
-        self._eps_hat = np.zeros(n)
-        self._gains = gains_table(self.gains, AFC_GAIN_COLUMNS, n)
-        self._terms = np.zeros((len(TERM_NAMES), n))
+        self._pack = np.zeros((PACK_ROWS, n))
+        self._theta = self._pack[_P_THETA:_P_EPS]
+        self._eps_hat = self._pack[_P_EPS]
+        self._gains = self._pack[_P_GAINS:_P_TERMS]
+        self._gains[:] = gains_table(self.gains, AFC_GAIN_COLUMNS, n)
+        self._terms = self._pack[_P_TERMS:_P_U_LIMIT]
+        self._new_observer()
+        self.u_limit = u_limit
         self.adapting = True
-        self.rejected_inputs = 0
+
+    def _new_observer(self) -> None:
+        pack = self._pack
+        self.observer = AccelerationObserver(self.gains.observer_bandwidth, lanes=self.lanes,
+                                             values=pack[_P_OBSERVED:_P_STARTED],
+                                             started=pack[_P_STARTED])
+        pack[_P_MAX_STEP] = self.observer.max_step
 
     @property
     def theta(self) -> np.ndarray:
@@ -281,11 +319,11 @@ class AfcAxis(ControllerAxis):
     def set_gains(self, gains: AfcAxisGains) -> None:
         """Change gains live; a new observer bandwidth restarts the observer."""
         gains.validate()
-        if np.any(gains.observer_bandwidth != self.gains.observer_bandwidth):
-            self.observer = AccelerationObserver(gains.observer_bandwidth,
-                                                 lanes=self.lanes)
+        new_observer = np.any(gains.observer_bandwidth != self.gains.observer_bandwidth)
         self.gains = gains
-        self._gains = gains_table(gains, AFC_GAIN_COLUMNS, self.lanes or 1)
+        self._gains[:] = gains_table(gains, AFC_GAIN_COLUMNS, self.lanes or 1)
+        if new_observer:
+            self._new_observer()
 
     def reset(self) -> None:
         """Zero the adaptive states Theta and eps_hat, as at t = 0; restart the observer."""
@@ -299,12 +337,11 @@ class AfcAxis(ControllerAxis):
 
     def advance(self, angle, ref, dt: float) -> None:
         """Run (35)-(55) on the measured ``angle`` and reference (r, r', r''); floats or lanes."""
-        obs = self.observer
         if self.lanes is None:
-            bad = afc_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]),
-                          float(dt), self._theta, self._eps_hat, obs.values, obs.started,
-                          self._gains, self.u_limit, self.adapting, obs.max_step, self._terms)
+            afc_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]), float(dt),
+                    self._pack)
         else:
+            obs = self.observer
             n = self.lanes
             a, r0, r1, r2 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float),
                                                                   (n,)))
@@ -312,8 +349,8 @@ class AfcAxis(ControllerAxis):
             bad = afc_lanes(a, r0, r1, r2, float(dt), self._theta, self._eps_hat, obs.values,
                             obs.started, self._gains, self.u_limit, self.adapting,
                             obs.max_step, self._terms)
+            self.rejected_inputs += int(bad)
         self.terms_written()
-        self.rejected_inputs += int(bad)
 
     def kernel_arrays(self):
         """Return (Theta, eps_hat, observer values, observer started, gains, terms) in place."""
@@ -344,6 +381,7 @@ class AfcTwoAxisController(TwoAxisController):
     """Both axes' AFC: ``step(pitch, yaw, ref_pitch, ref_yaw, dt)`` -> volts."""
 
     kind = 'afc'
+    pair_kernel = staticmethod(afc_pair)
 
     def __init__(self, gains: AfcGains = None, u_limit: float = U_LIMIT, lanes: int = None):
         gains = gains or default_gains()

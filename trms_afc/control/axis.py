@@ -21,18 +21,53 @@ class ControllerAxis:
     """
     What the AFC and PID axes share.
 
-    A subclass sets ``lanes`` (None for one rig), ``rejected_inputs``, ``Terms`` (the
-    dataclass of its terms, ``saturated`` last), ``U_ROW`` and ``_terms`` (the table its
-    kernels write the terms to, one row per field of ``Terms``), and implements
-    ``advance(angle, (r, r', r''), dt)``: a sample with a non-finite input is not used
-    (``inputs_ok``); the axis then holds its last command (0 V before the first good
-    sample) and its states untouched, and counts it in ``rejected_inputs``. ``u`` and
-    ``last`` read the table: the terms are made into a ``Terms`` only when asked for.
+    A subclass sets ``lanes`` (None for one rig), ``Terms`` (the dataclass of its terms,
+    ``saturated`` last), ``U_ROW`` and ``_terms`` (the table its kernels write the terms to,
+    one row per field of ``Terms``), and implements ``advance(angle, (r, r', r''), dt)``: a
+    sample with a non-finite input is not used (``inputs_ok``); the axis then holds its last
+    command (0 V before the first good sample) and its states untouched, and counts it in
+    ``rejected_inputs``. ``u`` and ``last`` read the table: the terms are made into a
+    ``Terms`` only when asked for.
+
+    Everything a kernel reads or writes (states, gains, terms and the settings ``u_limit``,
+    ``adapting``, ``rejected_inputs``) lives in one float buffer ``_pack`` (rows, N), the
+    arrays being views into it: a call into a compiled kernel costs about 0.03 us per
+    argument, so one rig's step passes one buffer instead of a dozen arrays and floats.
+    The settings rows are read at column 0; the subclass names them (``*_ROW``).
     """
 
     Terms = None
     U_ROW = 0
+    U_LIMIT_ROW = ADAPTING_ROW = REJECTED_ROW = 0
     _last = None
+    _pack = None
+
+    @property
+    def u_limit(self) -> float:
+        """Return the saturation of the command [V]."""
+        return float(self._pack[self.U_LIMIT_ROW, 0])
+
+    @u_limit.setter
+    def u_limit(self, value: float) -> None:
+        self._pack[self.U_LIMIT_ROW] = float(value)
+
+    @property
+    def adapting(self) -> bool:
+        """Tell whether adaptation (AFC) or integration (PID) runs."""
+        return bool(self._pack[self.ADAPTING_ROW, 0] != 0.0)
+
+    @adapting.setter
+    def adapting(self, value: bool) -> None:
+        self._pack[self.ADAPTING_ROW] = 1.0 if value else 0.0
+
+    @property
+    def rejected_inputs(self) -> int:
+        """Return how many samples (lanes counted one by one) were refused so far."""
+        return int(self._pack[self.REJECTED_ROW, 0])
+
+    @rejected_inputs.setter
+    def rejected_inputs(self, value: int) -> None:
+        self._pack[self.REJECTED_ROW] = float(value)
 
     def advance(self, angle, ref, dt: float) -> None:
         """One control step from the measured ``angle`` and reference (r, r', r'')."""
@@ -122,9 +157,13 @@ class TwoAxisController:
     """
 
     kind = ''
+    # A kernel that steps both axes of one rig in one call (``*_pair``), set by a subclass.
+    pair_kernel = None
 
     def __init__(self, pitch_axis, yaw_axis):
         self.axes = (pitch_axis, yaw_axis)
+        one_rig = pitch_axis.lanes is None and yaw_axis.lanes is None
+        self._pair = type(self).pair_kernel if one_rig else None
 
     def reset(self) -> None:
         """Zero the adaptive / integral states of both axes."""
@@ -153,6 +192,14 @@ class TwoAxisController:
         The terms are made when read (``LastTerms``): read them before the next step.
         """
         pitch_axis, yaw_axis = self.axes
-        pitch_axis.advance(pitch, ref_pitch, dt)
-        yaw_axis.advance(yaw, ref_yaw, dt)
-        return (pitch_axis.u, yaw_axis.u), LastTerms(self.axes)
+        if self._pair is None:
+            pitch_axis.advance(pitch, ref_pitch, dt)
+            yaw_axis.advance(yaw, ref_yaw, dt)
+            return (pitch_axis.u, yaw_axis.u), LastTerms(self.axes)
+        # One rig: both axes in one kernel call, the same steps as ``advance``.
+        u = self._pair(float(pitch), float(ref_pitch[0]), float(ref_pitch[1]),
+                       float(ref_pitch[2]), float(yaw), float(ref_yaw[0]), float(ref_yaw[1]),
+                       float(ref_yaw[2]), float(dt), pitch_axis._pack, yaw_axis._pack)
+        pitch_axis.terms_written()
+        yaw_axis.terms_written()
+        return u, LastTerms(self.axes)

@@ -24,14 +24,14 @@ def observe(values, started, j, angle, dt, bandwidth, max_step):
     """
     Correct lane ``j`` of ``values`` (3, N: angle, rate, acceleration) with a new ``angle``.
 
-    ``started[j]`` False: the lane starts at rest at ``angle``. Sub-steps of at most
+    ``started[j]`` 0: the lane starts at rest at ``angle``. Sub-steps of at most
     ``max_step`` keep a late sample (long ``dt``) as accurate as a punctual one.
     """
-    if not started[j]:
+    if started[j] == 0.0:
         values[0, j] = angle
         values[1, j] = 0.0
         values[2, j] = 0.0
-        started[j] = True
+        started[j] = 1.0
         return
     w = bandwidth
     l1 = 3.0 * w
@@ -67,7 +67,14 @@ def max_step_for(bandwidth, max_step: float = 2e-3) -> float:
 class AccelerationObserver:
     """Third-order observer: ``update(angle, dt)`` returns (angle, rate, acceleration)."""
 
-    def __init__(self, bandwidth: float = 25.0, max_step: float = 2e-3, lanes: int = None):
+    def __init__(self, bandwidth: float = 25.0, max_step: float = 2e-3, lanes: int = None,
+                 values: np.ndarray = None, started: np.ndarray = None):
+        """
+        Observe one rig, or ``lanes`` of them.
+
+        ``values`` (3, N) and ``started`` (N,) may be given: views into the state an axis
+        keeps in one buffer (``ControllerAxis``); they are reset here.
+        """
         if not (np.all(np.asarray(bandwidth) > 0.0) and np.all(np.isfinite(bandwidth))):
             raise ValueError(f'observer bandwidth must be > 0 rad/s, got {bandwidth}')
         if lanes is None and isinstance(bandwidth, np.ndarray):
@@ -80,12 +87,16 @@ class AccelerationObserver:
         self.bandwidths = np.ascontiguousarray(np.broadcast_to(
             np.asarray(bandwidth, dtype=float), (n,)))
         self.max_step = max_step_for(bandwidth, max_step)
-        self.values = np.zeros((3, n))      # the kernels' state: angle, rate, acceleration
-        self.started = np.zeros(n, dtype=np.bool_)
+        # The kernels' state: angle, rate, acceleration; started is 1.0 once a lane has a
+        # sample (a float, so that it can live in an axis' float buffer).
+        self.values = np.zeros((3, n)) if values is None else values
+        self.started = np.zeros(n) if started is None else started
+        self.values[:] = 0.0
+        self.started[:] = 0.0
 
     def reset(self) -> None:
         """Restart from the next sample."""
-        self.started[:] = False
+        self.started[:] = 0.0
 
     @property
     def state(self):

@@ -57,6 +57,18 @@ class PidAxisTerms:
 
 PID_GAIN_COLUMNS = ('kp', 'ki', 'kd')
 TERM_NAMES = tuple(PidAxisTerms.__slots__)
+# Rows of an axis' buffer (``ControllerAxis``): the integral, the rate estimator's history
+# and time constant, the gains, the terms, then the settings.
+_P_INTEGRAL = 0
+_P_HISTORY = 1
+_P_TIME_CONSTANT = _P_HISTORY + 2
+_P_GAINS = _P_TIME_CONSTANT + 1
+_P_TERMS = _P_GAINS + len(PID_GAIN_COLUMNS)
+_P_U_LIMIT = _P_TERMS + len(TERM_NAMES)
+_P_ADAPTING = _P_U_LIMIT + 1
+_P_REJECTED = _P_ADAPTING + 1
+PACK_ROWS = _P_REJECTED + 1
+_P_U = _P_TERMS + TERM_NAMES.index('u')
 
 
 @kernel
@@ -106,14 +118,26 @@ def pid_lanes(angle, r0, r1, r2, dt, integral, history, time_constants, gains, u
 
 
 @kernel
-def pid_one(angle, r0, r1, r2, dt, integral, history, time_constants, gains, u_limit,
-            adapting, terms):
-    """As ``pid_lanes`` for one rig (lane 0) with scalar inputs."""
-    if not inputs_ok(angle, r0, r1, r2, dt):
-        return 1
-    _pid_lane(angle, r0, r1, dt, integral, history, time_constants[0], gains, u_limit,
-              adapting, terms, 0)
-    return 0
+def pid_one(angle, r0, r1, r2, dt, pack):
+    """
+    As ``pid_lanes`` for one rig with scalar inputs, its arrays in one buffer ``pack``.
+
+    Counts a rejected sample in the buffer; returns the command [V].
+    """
+    if inputs_ok(angle, r0, r1, r2, dt):
+        _pid_lane(angle, r0, r1, dt, pack[_P_INTEGRAL], pack[_P_HISTORY:_P_TIME_CONSTANT],
+                  pack[_P_TIME_CONSTANT, 0], pack[_P_GAINS:_P_TERMS], pack[_P_U_LIMIT, 0],
+                  pack[_P_ADAPTING, 0] != 0.0, pack[_P_TERMS:_P_U_LIMIT], 0)
+    else:
+        pack[_P_REJECTED, 0] += 1.0
+    return pack[_P_U, 0]
+
+
+@kernel
+def pid_pair(pitch, rp0, rp1, rp2, yaw, ry0, ry1, ry2, dt, pack_pitch, pack_yaw):
+    """Step both axes of one rig (``pid_one``); return (u_main, u_tail) [V]."""
+    return (pid_one(pitch, rp0, rp1, rp2, dt, pack_pitch),
+            pid_one(yaw, ry0, ry1, ry2, dt, pack_yaw))
 
 
 class PidAxis(ControllerAxis):
@@ -121,19 +145,29 @@ class PidAxis(ControllerAxis):
 
     Terms = PidAxisTerms
     U_ROW = TERM_NAMES.index('u')
+    U_LIMIT_ROW = _P_U_LIMIT
+    ADAPTING_ROW = _P_ADAPTING
+    REJECTED_ROW = _P_REJECTED
 
     def __init__(self, gains: PidAxisGains = None, u_limit: float = U_LIMIT, lanes: int = None):
         self.gains = gains or PidAxisGains()
         self.gains.validate()
-        self.u_limit = float(u_limit)
         self.lanes = lane_count(lanes)
         n = self.lanes or 1
-        self.rate = RateEstimator(self.gains.derivative_cutoff_hz, lanes=self.lanes)
-        self._integral = np.zeros(n)
-        self._gains = gains_table(self.gains, PID_GAIN_COLUMNS, n)
-        self._terms = np.zeros((len(TERM_NAMES), n))
+        self._pack = np.zeros((PACK_ROWS, n))
+        self._new_rate()
+        self._integral = self._pack[_P_INTEGRAL]
+        self._gains = self._pack[_P_GAINS:_P_TERMS]
+        self._gains[:] = gains_table(self.gains, PID_GAIN_COLUMNS, n)
+        self._terms = self._pack[_P_TERMS:_P_U_LIMIT]
+        self.u_limit = u_limit
         self.adapting = True
-        self.rejected_inputs = 0
+
+    def _new_rate(self) -> None:
+        pack = self._pack
+        self.rate = RateEstimator(self.gains.derivative_cutoff_hz, lanes=self.lanes,
+                                  values=pack[_P_HISTORY:_P_TIME_CONSTANT],
+                                  time_constants=pack[_P_TIME_CONSTANT])
 
     @property
     def integral(self):
@@ -147,10 +181,11 @@ class PidAxis(ControllerAxis):
     def set_gains(self, gains: PidAxisGains) -> None:
         """Change gains live; the integral is kept (bumpless only if ki is unchanged)."""
         gains.validate()
-        if np.any(gains.derivative_cutoff_hz != self.gains.derivative_cutoff_hz):
-            self.rate = RateEstimator(gains.derivative_cutoff_hz, lanes=self.lanes)
+        new_rate = np.any(gains.derivative_cutoff_hz != self.gains.derivative_cutoff_hz)
         self.gains = gains
-        self._gains = gains_table(gains, PID_GAIN_COLUMNS, self.lanes or 1)
+        self._gains[:] = gains_table(gains, PID_GAIN_COLUMNS, self.lanes or 1)
+        if new_rate:
+            self._new_rate()
 
     def reset(self) -> None:
         """Zero the integral and the derivative filter."""
@@ -163,12 +198,11 @@ class PidAxis(ControllerAxis):
 
     def advance(self, angle, ref, dt: float) -> None:
         """One PID step on the measured ``angle`` and reference (r, r', r''); floats or lanes."""
-        r = self.rate
         if self.lanes is None:
-            bad = pid_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]),
-                          float(dt), self._integral, r.values, r.time_constants, self._gains,
-                          self.u_limit, self.adapting, self._terms)
+            pid_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]), float(dt),
+                    self._pack)
         else:
+            r = self.rate
             n = self.lanes
             a, r0, r1, r2 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float),
                                                                   (n,)))
@@ -176,8 +210,8 @@ class PidAxis(ControllerAxis):
             bad = pid_lanes(a, r0, r1, r2, float(dt), self._integral, r.values,
                             r.time_constants, self._gains, self.u_limit, self.adapting,
                             self._terms)
+            self.rejected_inputs += int(bad)
         self.terms_written()
-        self.rejected_inputs += int(bad)
 
     def kernel_arrays(self):
         """Return (integral, rate history, rate time constants, gains, terms) in place."""
@@ -204,6 +238,7 @@ class PidTwoAxisController(TwoAxisController):
     """Both axes' PID: ``step(pitch, yaw, ref_pitch, ref_yaw, dt)`` -> volts."""
 
     kind = 'pid'
+    pair_kernel = staticmethod(pid_pair)
 
     def __init__(self, gains: PidGains = None, u_limit: float = U_LIMIT, lanes: int = None):
         gains = gains or default_gains()

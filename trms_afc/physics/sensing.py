@@ -108,16 +108,24 @@ class RateEstimator:
     ``cutoff_hz`` may be one per lane (an (N,) array).
     """
 
-    def __init__(self, cutoff_hz, lanes: int = None):
+    def __init__(self, cutoff_hz, lanes: int = None, values: np.ndarray = None,
+                 time_constants: np.ndarray = None):
+        """
+        Estimate one rig's rate, or ``lanes`` of them.
+
+        ``values`` (2, N) and ``time_constants`` (N,) may be given: views into the state an
+        axis keeps in one buffer (``ControllerAxis``); they are (re)set here.
+        """
         if lanes is None and isinstance(cutoff_hz, np.ndarray):
             lanes = cutoff_hz.size
         self.lanes = lanes
         n = lanes or 1
         self.cutoff_hz = cutoff_hz
         self.time_constant = 1.0 / (2.0 * math.pi * cutoff_hz)
-        self.time_constants = np.ascontiguousarray(np.broadcast_to(
-            np.asarray(self.time_constant, dtype=float), (n,)))
-        self.values = np.zeros((2, n))       # the kernels' state: last angle, rate
+        self.time_constants = np.empty(n) if time_constants is None else time_constants
+        self.time_constants[:] = self.time_constant
+        # The kernels' state: last angle, rate.
+        self.values = np.zeros((2, n)) if values is None else values
         self.reset()
 
     def reset(self) -> None:

@@ -290,7 +290,7 @@ def _first_step_at(t: float, dt: float) -> int:
 def _controller_arrays(ctrl):
     """Return (kind code, afc arrays, pid arrays, observer sub-steps) for ``loop.run_steps``."""
     n = ctrl.axes[0].lanes or 1
-    afc_blank = (np.zeros((1, n)), np.zeros(n), np.zeros((3, n)), np.zeros(n, dtype=np.bool_),
+    afc_blank = (np.zeros((1, n)), np.zeros(n), np.zeros((3, n)), np.zeros(n),
                  np.zeros((1, n)), np.zeros((1, n)))
     pid_blank = (np.zeros(n), np.zeros((2, n)), np.zeros(n), np.zeros((1, n)),
                  np.zeros((1, n)))
