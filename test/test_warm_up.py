@@ -1,5 +1,11 @@
 """warm_up: every kernel runs once, and the command says where its machine code went."""
 
+import os
+import subprocess
+import sys
+
+import pytest
+
 from trms_afc.base import jit
 from trms_afc.tools import warm_up
 
@@ -9,3 +15,31 @@ def test_warm_up_runs_every_kernel_and_says_where_the_cache_is(capsys):
     line = capsys.readouterr().out
     assert line.startswith('[warm_up] kernels ready in ')
     assert jit.describe() in line
+
+
+# Run in a fresh process on an empty cache: a kernel only called from other kernels is
+# compiled with its caller, and one that is loaded from a warm cache compiles nothing.
+_CHECK = """
+import importlib
+import pkgutil
+import trms_afc
+from trms_afc.base import jit
+from trms_afc.tools import warm_up
+for module in pkgutil.walk_packages(trms_afc.__path__, 'trms_afc.'):
+    if not module.name.startswith(('trms_afc.nodes', 'trms_afc.ros')):
+        importlib.import_module(module.name)
+warm_up.warm_up()
+print(len(jit.KERNELS))
+print(' '.join(getattr(k, 'py_func', k).__qualname__ for k in jit.KERNELS
+               if not jit.compiled(k)))
+"""
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: nothing is compiled')
+def test_warm_up_compiles_every_kernel_of_the_package(tmp_path):
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
+    env.pop('NUMBA_CACHE_DIR', None)
+    out = subprocess.run([sys.executable, '-c', _CHECK], env=env, capture_output=True,
+                         text=True, timeout=600, check=True).stdout.splitlines()
+    assert int(out[0]) > 40
+    assert out[1:] == [''] or out[1:] == [], f'kernels warm_up never reached: {out[1:]}'

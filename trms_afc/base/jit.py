@@ -69,6 +69,9 @@ def cache_dir() -> Path:
     return root / current
 
 
+# Every kernel made so far, in the order of definition (``warm_up`` checks it reached them).
+KERNELS = []
+
 if ENABLED:
     # Numba reads its cache location once, at import: set it first, unless the user did.
     os.environ.setdefault('NUMBA_CACHE_DIR', str(cache_dir()))
@@ -76,13 +79,21 @@ if ENABLED:
 
     def kernel(function):
         """Compile ``function`` with numba (cached on disk); the same source either way."""
-        return numba.njit(cache=True, nogil=True, error_model='numpy')(function)
+        compiled = numba.njit(cache=True, nogil=True, error_model='numpy')(function)
+        KERNELS.append(compiled)
+        return compiled
 else:
     numba = None
 
     def kernel(function):
         """Return ``function`` as it is: ``TRMS_JIT=0`` runs the kernels interpreted."""
+        KERNELS.append(function)
         return function
+
+
+def compiled(function) -> bool:
+    """Tell whether a kernel has machine code for at least one signature (always, interpreted)."""
+    return not ENABLED or bool(function.signatures)
 
 
 def describe() -> str:
