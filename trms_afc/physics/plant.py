@@ -272,10 +272,17 @@ def _rhs(pitch, pitch_rate, yaw, yaw_rate, tau1, tau2, z, u1, u2, w1, w2, p, j):
     cos_pitch = math.cos(pitch)
     m1 = rotor_thrust(tau1, p[_A1, j], p[_B1, j])
     m2 = rotor_thrust(tau2, p[_A2, j], p[_B2, j])
+    # Coulomb friction (not in the paper: the paper preset has none, so its tanh is skipped).
+    coulomb_pitch = p[_CPITCH, j]
+    if coulomb_pitch != 0.0:
+        coulomb_pitch = coulomb_pitch * math.tanh(pitch_rate / p[_CVEL, j])
+    coulomb_yaw = p[_CYAW, j]
+    if coulomb_yaw != 0.0:
+        coulomb_yaw = coulomb_yaw * math.tanh(yaw_rate / p[_CVEL, j])
     pitch_acc = (m1 * (1.0 - p[_KGY, j] * yaw_rate * cos_pitch)
                  - p[_MG, j] * sin_pitch
                  - p[_B1PSI, j] * pitch_rate
-                 - p[_CPITCH, j] * math.tanh(pitch_rate / p[_CVEL, j])
+                 - coulomb_pitch
                  + 2.0 * p[_KCF, j] * yaw_rate * yaw_rate * sin_pitch * cos_pitch
                  + w1) / p[_I1, j]
     # Eq (10) in state form; eq (11) drops the feed-through and decays to zero (notes, item 5).
@@ -288,7 +295,7 @@ def _rhs(pitch, pitch_rate, yaw, yaw_rate, tau1, tau2, z, u1, u2, w1, w2, p, j):
     dz = (p[_KC, j] * (1.0 - ratio) * m_cross - z) / p[_TP, j]
     yaw_acc = (m2
                - p[_B1PHI, j] * yaw_rate
-               - p[_CYAW, j] * math.tanh(yaw_rate / p[_CVEL, j])
+               - coulomb_yaw
                - p[_KCABLE, j] * yaw
                - reaction
                + w2) / p[_I2, j]
