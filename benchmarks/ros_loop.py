@@ -26,9 +26,10 @@ Method:
   state's arrival is its DDS source timestamp plus the median source-to-probe delivery time,
   so that a late delivery to the probe alone cannot mismatch), and the latency is the
   command's DDS received timestamp at the probe (the same host and transport as the driver)
-  minus that joint state's header stamp. It therefore contains the age of the sample when
-  the controller's timer fires (0 to 1/R: the two timers run at the same rate but are not
-  phase-locked), the controller step, and the delivery of the command.
+  minus that joint state's header stamp. It therefore contains the driver's time from the
+  stamp to the publish, the delivery of the joint state, the age of the sample when the
+  controller's timer fires (its timer is phase-locked to the arrivals, ``phase_lead``
+  after them: 0.2 ms by default), the controller step, and the delivery of the command.
 * **CPU per node**: utime + stime of each node process from /proc/<pid>/stat over the
   measurement window, divided by the window's wall time (100 % = one core).
 """
