@@ -22,22 +22,23 @@ LIMITS = {
         'virtual machine varies by tens of per cent from run to run (the range is in the '
         'row); the median of 5 is judged.'),
     'open loop: ours faster': (
-        'Ours is one kernel call (plant.integrate, about 0.3 us per RK4 step); python-control '
-        'calls the plant through Python at every solver evaluation. The ratio moves with '
-        'the speed of this virtual machine between the two timings.'),
+        'Ours is one kernel call (plant.integrate, about 0.16 us per RK4 step); '
+        'python-control calls the plant through Python at every solver evaluation. The ratio '
+        'moves with the speed of this virtual machine between the two timings.'),
     'batch': (
-        'The batch is one compiled kernel over the lanes (simulation.loop.run_steps), no '
-        'longer numpy calls: a lane costs about 280 ns per 1 ms RK4 plant step (4 '
-        'derivatives, each with sin, cos and two tanh) and about 500 ns per axis per 2 ms '
-        'AFC step (10 exp, a tanh, 50 multiply-adds over Theta), so about 0.8 us per '
-        'simulated ms of a lane: about 1 200x on one core. 20 000x would need 50 ns per lane '
-        'and plant step, less than the RK4 step alone; only SIMD over lanes (fastmath, whose '
-        'results would no longer equal the one-rig path) or more cores would move it.'),
+        'The batch is one compiled kernel over the lanes (simulation.loop.run_steps): a lane '
+        'costs about 160 ns per 1 ms RK4 plant step (4 derivatives, each with a sin and a '
+        'cos; the tanh of Coulomb friction only in presets that have it) and about 500 ns '
+        'per axis per 2 ms AFC step (10 exp, a tanh, 50 multiply-adds over Theta), so about '
+        '0.7 us per simulated ms of a lane: about 1 300x on one core. 20 000x would need 50 '
+        'ns per lane and simulated ms, a third of the RK4 step alone; only SIMD over lanes '
+        '(fastmath, whose results would no longer equal the one-rig path) or more cores '
+        'would move it.'),
     'ros': (
-        'The bare-rclpy floor measured in the same run is itself below the goals (its '
-        'timer is within +/-0.5 ms for 99.0-99.9 % of periods, its relay busiest process '
-        'uses 10-50 % of a core): on this 2-core machine, rclpy executors and Fast DDS '
-        'leave little room. Ours adds to the floor: the controller ticks phase_lead (0.2 '
+        'The bare-rclpy floor measured in the same run is itself below the periods goal at '
+        'every rate (its timer column in the floor table): on this 2-core machine, rclpy '
+        'executors and Fast DDS leave little room. Ours adds to the floor: the controller '
+        'ticks phase_lead (0.2 '
         'ms) after a joint state arrives, on its own timer, so its latency is that of the '
         'floor plus that lead and one step; the driver also runs the plant, the safety rules '
         'and its diagnostics. The events executor is the better one here; composing the '
