@@ -8,6 +8,11 @@ normal step (no saturation shortcuts, no rejected inputs). Each call is timed al
 call and reported beside (not subtracted). simple-pid runs two ``simple_pid.PID`` (pitch and
 yaw, the shipped PID gains and the same voltage limits) on the same errors with the same dt,
 so each row is the cost of one control step of both axes.
+
+Two more rows time empty compiled functions, to show what a call into numba costs by
+itself: one with an axis' data passed one by one (the 14 arguments of ``afc._afc_lane``
+without its lane index: five floats, six arrays, two floats and a bool) and one with the 11
+of the one-rig pair (``afc_pair``: nine floats and two buffers).
 """
 
 import gc
@@ -19,6 +24,7 @@ import numpy as np
 from simple_pid import PID
 
 from benchmarks.stats import percentiles
+from trms_afc.base.jit import kernel
 from trms_afc.control import afc
 from trms_afc.control import pid
 from trms_afc.control.reference import AxisReference
@@ -62,6 +68,33 @@ def _time_calls(call, inputs, warmup: int):
     return samples
 
 
+@kernel
+def _empty_14(a, b, c, d, e, theta, eps_hat, observed, started, gains, u_limit, adapting,
+              max_step, terms):
+    return 0.0
+
+
+@kernel
+def _empty_11(a, b, c, d, e, f, g, h, dt, pack_a, pack_b):
+    return 0.0
+
+
+def _dispatch_rows(inputs, warmup: int):
+    """Time empty kernels with an axis' arguments one by one, and with the pair's."""
+    arrays = [np.zeros((25, 1)), np.zeros(1), np.zeros((3, 1)), np.zeros(1),
+              np.zeros((13, 1)), np.zeros((11, 1))]
+    packs = np.zeros((afc.PACK_ROWS, 1)), np.zeros((afc.PACK_ROWS, 1))
+
+    def fourteen(p, y, rp, ry):
+        return _empty_14(p, rp[0], rp[1], rp[2], DT, *arrays[:5], 2.5, True, DT, arrays[5])
+
+    def eleven(p, y, rp, ry):
+        return _empty_11(p, rp[0], rp[1], rp[2], y, ry[0], ry[1], ry[2], DT, *packs)
+
+    return {'empty_kernel_14_args': _time_calls(fourteen, inputs, warmup),
+            'empty_kernel_11_args': _time_calls(eleven, inputs, warmup)}
+
+
 def _simple_pid_pair():
     gains = pid.default_gains()
     out = []
@@ -94,6 +127,7 @@ def run(n_calls: int = 20000, warmup: int = 2000) -> Dict[str, object]:
 
     results['simple_pid'] = _time_calls(simple, inputs, warmup)
     results['timer_overhead'] = _time_calls(lambda p, y, rp, ry: None, inputs, warmup)
+    results.update(_dispatch_rows(inputs, warmup))
     gc.collect()
 
     summary = {name: percentiles(v, 1e-3) for name, v in results.items()}

@@ -8,11 +8,11 @@ LIMITS = {
     'AFC step / simple-pid step': (
         'The AFC and PID steps are compiled (numba); the work of an AFC step is about 0.3 '
         'us per axis, the rest is the call into numba, whose dispatcher checks the type of '
-        'every argument (an empty compiled function of 14 arguments costs 0.5-1.25 us here, '
-        'of 1 argument 0.13-0.5 us). One rig steps both axes in one call of 11 arguments '
-        '(afc_pair: nine floats and one buffer per axis holding its states, gains and '
-        'terms). simple-pid is about 0.65-0.8 us of scalar Python per axis. This virtual '
-        'machine varies by tens of per cent between runs.'),
+        'every argument (the empty compiled functions of the control-step table). One rig '
+        'steps both axes in one call of 11 arguments (afc_pair: nine floats and one buffer '
+        'per axis holding its states, gains and terms). simple-pid is about 0.7 us of '
+        'scalar Python per axis. This virtual machine varies by tens of per cent between '
+        'runs.'),
     'PID step / simple-pid step': (
         'As for the AFC: one call (pid_pair) for both axes, whose dispatch costs about as '
         'much as the work.'),
@@ -98,12 +98,18 @@ def _control(cs) -> List[str]:
              ('afc_one_axis', 'AFC, one axis (`AfcAxis.step`)'),
              ('pid', 'PID, `pid.PidTwoAxisController.step` (both axes)'),
              ('simple_pid', 'simple-pid, two `PID.__call__` (both axes)'),
-             ('timer_overhead', 'timer overhead (empty call)'))
+             ('timer_overhead', 'timer overhead (empty call)'),
+             ('empty_kernel_14_args', "empty compiled function, an axis' 14 arguments "
+                                      'one by one'),
+             ('empty_kernel_11_args', 'empty compiled function, the 11 arguments of '
+                                      '`afc_pair`'))
     lines = [f'{cs["calls"]} timed calls after {cs["warmup"]} warm-up calls, dt = '
              f'{cs["dt"] * 1e3:g} ms; microseconds per call.', '',
              '| controller | median | p99 | p99.9 | max |', '|---|---|---|---|---|']
     for key, label in names:
-        r = cs['rows'][key]
+        r = cs['rows'].get(key)
+        if r is None:        # a results.json from before the row existed
+            continue
         lines.append(f'| {label} | {r["median"]:.2f} | {r["p99"]:.2f} | {r["p99_9"]:.2f} | '
                      f'{r["max"]:.1f} |')
     lines += ['', f'AFC / simple-pid: {cs["afc_over_simple_pid"]:.1f}x; PID / simple-pid: '

@@ -19,7 +19,8 @@ machine: every timing is wall-clock, and the load average at start and end is re
     {"meta": {"command", "started", "wall_time_s", "quick", "machine": {"cpu_model",
               "logical_cores", "usable_cores", "platform", "versions", ...},
               "load_average_start", "load_average_end"},
-     "control_step": {"rows": {"afc", "afc_one_axis", "pid", "simple_pid", "timer_overhead":
+     "control_step": {"rows": {"afc", "afc_one_axis", "pid", "simple_pid", "timer_overhead",
+                      "empty_kernel_14_args", "empty_kernel_11_args":
                       {"median", "p99", "p99_9", "min", "max", "mean"} [us]}, "goals"},
      "simulation": {"single", "open_loop", "batch": [...], "goals"},
      "ros_loop": {"rows": [{"rate_hz", "executor", "driver", "controller", "latency_ms",

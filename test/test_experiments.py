@@ -238,6 +238,15 @@ def test_recovery_time_waits_for_the_error_to_stay_inside():
     assert experiments.recovery_time(_series(t, np.full_like(t, 0.3)), 10.0) == float('inf')
 
 
+def test_first_return_is_the_first_sample_inside_without_a_hold():
+    t = np.arange(0.0, 20.0, 0.01)
+    err = np.where(t < 13.0, 0.3, 0.01)
+    err[(t > 11.0) & (t < 11.5)] = 0.0
+    first = experiments.recovery_time(_series(t, err), 10.0, hold=0.0)
+    assert first == pytest.approx(1.0, abs=0.011)
+    assert first < experiments.recovery_time(_series(t, err), 10.0)
+
+
 def test_results_json_is_strict_json_with_never_as_null():
     doc = experiments.json_safe({'a': float('inf'), 'b': [1.0, float('nan')], 'c': 'x'})
     assert doc == {'a': None, 'b': [1.0, None], 'c': 'x'}

@@ -23,7 +23,9 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
                            (against the shaped reference),
                            "energy" [V^2 s], "saturation_main", "saturation_tail"
                            (fraction of time at the limit), "max_abs_u" [V], "finite",
-                           "recovery_s" (overload scenarios; null: never back)}}],
+                           "recovery_s" (overload scenarios; null: never back),
+                           "first_return_s" (the same without the hold: the first
+                           time both errors are inside)}}],
      "table3": [{"scenario", "afc_rmse_raw", "pid_rmse_raw", "ratio_raw", "afc_rmse",
                  "pid_rmse", "ratio", "paper_afc", "paper_pid"}],
      "monte_carlo": [{"scenario", "variants", "spread",
@@ -172,6 +174,7 @@ def _run(args):
     end = overload_end(sc)
     if end is not None:
         result.metrics['recovery_s'] = recovery_time(result.series, end)
+        result.metrics['first_return_s'] = recovery_time(result.series, end, hold=0.0)
     return result, time.perf_counter() - t0
 
 
@@ -274,13 +277,16 @@ def markdown(results, monte_carlo_entries=()) -> str:
                          f'{row["pid_rmse_raw"]:.4f} | {row["ratio_raw"]:.2f} | '
                          f'{"yes" if row["ratio_raw"] <= TARGET_RATIO else "NO"} | '
                          f'{row["ratio"]:.2f} | {paper} |')
-    recoveries = [(r.scenario, r.controller, r.metrics['recovery_s']) for r, _ in results
+    recoveries = [(r.scenario, r.controller, r.metrics['recovery_s'],
+                   r.metrics['first_return_s']) for r, _ in results
                   if 'recovery_s' in r.metrics and not r.ideal_sensing]
     if recoveries:
         lines += ['', f'Recovery after an overload: seconds until both raw errors stay '
-                  f'within {RECOVERY_TOLERANCE} rad for {RECOVERY_HOLD:g} s:', '',
-                  '| scenario | controller | recovery [s] |', '|---|---|---|']
-        lines += [f'| {name} | {kind.upper()} | {value:.2f} |' for name, kind, value in recoveries]
+                  f'within {RECOVERY_TOLERANCE} rad for {RECOVERY_HOLD:g} s (first back: '
+                  f'until they are first inside it):', '',
+                  '| scenario | controller | recovery [s] | first back [s] |', '|---|---|---|---|']
+        lines += [f'| {name} | {kind.upper()} | {value:.2f} | {first:.2f} |'
+                  for name, kind, value, first in recoveries]
     if monte_carlo_entries:
         lines += ['', 'Monte Carlo (RMSE against the raw reference [rad]; wind/noise seeds and '
                   'plant parameters drawn per variant, the same for both controllers):', '',
