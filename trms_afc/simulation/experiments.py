@@ -315,7 +315,7 @@ def _finish(fig, ax, path, xlabel: str, ylabel: str) -> None:
 
 
 def plot_scenario(name, runs, path) -> None:
-    """Paper-style figure (Figs. 6-15): references and angles, both voltages, errors."""
+    """Paper-style figure (Figs. 6-15): references and angles, voltages and wind, errors."""
     plt = _pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
     colours = {'afc': 'tab:blue', 'pid': 'tab:orange'}
@@ -343,6 +343,10 @@ def plot_scenario(name, runs, path) -> None:
             ax.legend(fontsize=7, loc='upper right')
     for ax in axes[-1]:
         ax.set_xlabel('time [s]')
+    if np.any(first['wind_speed'] > 0.0):     # what the beam felt, beside the main motor
+        wind_ax = axes[1, 0].twinx()
+        wind_ax.plot(first['t'], first['wind_speed'], color='0.5', lw=0.6)
+        wind_ax.set_ylabel('wind [m/s] (grey)')
     fig.suptitle(name)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
