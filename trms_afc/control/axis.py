@@ -31,8 +31,9 @@ class ControllerAxis:
 
     Everything a kernel reads or writes (states, gains, terms and the settings ``u_limit``,
     ``adapting``, ``rejected_inputs``) lives in one float buffer ``_pack`` (rows, N), the
-    arrays being views into it: a call into a compiled kernel costs about 0.03 us per
-    argument, so one rig's step passes one buffer instead of a dozen arrays and floats.
+    arrays being views into it: the cost of a call into a compiled kernel grows with each
+    argument (``benchmarks/control_step.py`` times it), so one rig's step passes one buffer
+    instead of a dozen arrays and floats.
     The settings rows are read at column 0; the subclass names them (``*_ROW``).
     """
 
