@@ -157,6 +157,22 @@ def _simulation(sim) -> List[str]:
     return lines
 
 
+def _node_cost(cost) -> List[str]:
+    """Say how much of a node's tick is our own Python (``benchmarks/node_cost.py``)."""
+    if not cost:
+        return []
+    if 'error' in cost:
+        return ['', f'Our own Python per tick: not measured ({cost["error"]}).']
+    driver = cost['driver_tick']['median']
+    controller = cost['controller_joint_state']['median'] + cost['controller_tick']['median']
+    calls = cost['calls']
+    return ['', f'Our own Python per tick, without the executor (`benchmarks/node_cost.py`, '
+            f"{calls} calls, medians): the driver's tick {driver:.1f} us, the controller's "
+            f'joint-state callback and tick {controller:.1f} us; at 1 kHz that is '
+            f'{driver / 10:.1f} % and {controller / 10:.1f} % of a core. The rest of the CPU '
+            "above is rclpy's and Fast DDS's."]
+
+
 def _ros(ros) -> List[str]:
     lines = ['| rate | executor | driver rate [Hz] | driver period error p50 / p99 / max [ms] '
              '| within +/-0.5 ms | skipped ticks | controller rate [Hz] | controller period '
@@ -179,6 +195,7 @@ def _ros(ros) -> List[str]:
             f'{c["achieved_rate_hz"]:.1f} | {c["period_error_ms"]["p99"]:.3f} | '
             f'{lat["median"]:.3f} / {lat["p99"]:.3f} | {cpu["trms_driver"]:.0f} / '
             f'{cpu["afc_controller"]:.0f} / {cpu["reference_generator"]:.0f} |')
+    lines += _node_cost(ros.get('node_cost'))
     lines += ['', f'Each row: {ros["rows"][0]["duration_s"]:g} s measured after a warm-up. '
               'Method (from `benchmarks/ros_loop.py`):', '']
     lines += ['> ' + line if line else '>' for line in ros['method'].splitlines()]

@@ -34,6 +34,7 @@ Method:
   measurement window, divided by the window's wall time (100 % = one core).
 """
 
+import json
 import os
 from pathlib import Path
 import signal
@@ -311,16 +312,32 @@ def _goals(row: Dict[str, object]) -> List[Dict[str, object]]:
     return goals
 
 
+def node_cost(calls: int, domain_id: int) -> Dict[str, object]:
+    """Run ``benchmarks.node_cost`` in a process of its own; return its result or the error."""
+    with tempfile.TemporaryDirectory(prefix='trms_node_cost_') as tmp:
+        env = _environment(domain_id, Path(tmp), 'single')
+        done = subprocess.run([sys.executable, '-m', 'benchmarks.node_cost', str(calls)],
+                              env=env, capture_output=True, text=True, timeout=300,
+                              cwd=str(Path(__file__).resolve().parent.parent))
+    lines = done.stdout.strip().splitlines()
+    if done.returncode != 0 or not lines:
+        return {'error': f'exit {done.returncode}: {done.stderr.strip()[-300:]}'}
+    return json.loads(lines[-1])
+
+
 def run(rates=RATES, executors=EXECUTORS, duration: float = 10.0, warmup: float = 2.0,
-        domain_id: int = None, floor: bool = True) -> Dict[str, object]:
+        domain_id: int = None, floor: bool = True,
+        node_cost_calls: int = 5000) -> Dict[str, object]:
     """
     Run every (rate, executor) configuration, then its bare-rclpy floor; return rows, goals.
 
     The floor (``ros_floor``) runs right after the nodes of the same configuration have
-    stopped, so the two never share the cores.
+    stopped, so the two never share the cores. ``node_cost`` times our own callbacks alone
+    first (0 calls: skipped).
     """
     from benchmarks import ros_floor
     base = domain_id if domain_id is not None else 60 + os.getpid() % 40
+    cost = node_cost(node_cost_calls, base) if node_cost_calls else None
     rows = []
     for i, (rate, executor) in enumerate((r, e) for r in rates for e in executors):
         row = run_config(float(rate), executor, duration, warmup, base + i % 2)
@@ -332,4 +349,5 @@ def run(rates=RATES, executors=EXECUTORS, duration: float = 10.0, warmup: float 
         rows.append(row)
     goals = [g for row in rows for g in _goals(row)] if floor else []
     return {'method': __doc__.split('Method:', 1)[1].strip(),
-            'floor_method': ros_floor.__doc__.strip(), 'rows': rows, 'goals': goals}
+            'floor_method': ros_floor.__doc__.strip(), 'rows': rows, 'goals': goals,
+            'node_cost': cost}

@@ -89,6 +89,11 @@ def test_ros_loop_row(quick_results):
     assert set(row['vs_floor']) == {'outside_0_5ms', 'skipped_ticks', 'longest_stall',
                                     'latency_p50', 'latency_p99', 'cpu_busiest'}
     assert all(v > 0.0 for v in row['vs_floor'].values())
+    cost = ros['node_cost']
+    assert 'error' not in cost, cost
+    assert cost['controller_commands'] > cost['calls']     # every timed tick commanded
+    for name in ('driver_tick', 'controller_joint_state', 'controller_tick'):
+        assert cost[name]['median'] > 0.0
 
 
 def test_startup_row(quick_results):
