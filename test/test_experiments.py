@@ -1,6 +1,7 @@
 """Tests of the experiments command, the shipped tuned gains and the paper suite."""
 
 import json
+from pathlib import Path
 from dataclasses import replace
 
 import numpy as np
@@ -251,3 +252,33 @@ def test_results_json_is_strict_json_with_never_as_null():
     doc = experiments.json_safe({'a': float('inf'), 'b': [1.0, float('nan')], 'c': 'x'})
     assert doc == {'a': None, 'b': [1.0, None], 'c': 'x'}
     json.dumps(doc, allow_nan=False)
+
+
+def _step_rmse(out: Path, kind: str) -> float:
+    doc = json.loads((out / 'results.json').read_text())
+    return next(r['metrics']['rmse_raw'] for r in doc['runs']
+                if r['controller'] == kind and not r['ideal_sensing'])
+
+
+def test_scenario_and_prefilter_bandwidth_options_select_and_reshape(tmp_path):
+    common = ['--scenario', 'test4_step_wind', '--duration', '4', '--monte-carlo', '0',
+              '--workers', '1']
+    assert experiments.main(common + ['--out', str(tmp_path / 'a')]) == 0
+    assert experiments.main(common + ['--prefilter-bandwidth', '6', '--out',
+                                      str(tmp_path / 'b')]) == 0
+    doc = json.loads((tmp_path / 'a' / 'results.json').read_text())
+    assert {r['scenario'] for r in doc['runs']} == {'test4_step_wind'}
+    # A faster shaping brings the shaped step closer to the raw one: the PID's error moves.
+    assert _step_rmse(tmp_path / 'a', 'pid') != _step_rmse(tmp_path / 'b', 'pid')
+
+
+@pytest.mark.parametrize('argv, named', [
+    (['--scenario', 'no_such_run'], 'no_such_run'),
+    (['--prefilter-bandwidth', '0'], 'prefilter_bandwidth'),
+])
+def test_bad_scenario_or_bandwidth_is_refused_before_any_run(argv, named, tmp_path, capsys):
+    with pytest.raises(SystemExit) as stop:
+        experiments.main(argv + ['--out', str(tmp_path / 'o')])
+    assert stop.value.code == 2
+    assert named in capsys.readouterr().err
+    assert not (tmp_path / 'o').exists()

@@ -51,7 +51,9 @@ from typing import Optional
 
 import numpy as np
 
+from trms_afc.base.fields import check
 from trms_afc.control.reference import ReferenceSpec
+from trms_afc.control.reference import Shaping
 from trms_afc.simulation import monte_carlo
 from trms_afc.simulation.scenario import load_all
 from trms_afc.physics import plant_file
@@ -434,12 +436,23 @@ def main(argv=None) -> int:
                              'plant +/- spread); 0: none. Default: each scenario sets it '
                              f'({MONTE_CARLO_VARIANTS} in the paper suite for the Table III '
                              'and overload scenarios)')
+    parser.add_argument('--scenario', action='append', default=None, metavar='NAME',
+                        help='run only the scenario(s) of this name (repeatable)')
+    parser.add_argument('--prefilter-bandwidth', type=float, default=None, metavar='W',
+                        help='shape every step, square and triangle with this bandwidth '
+                             f"[rad/s] instead of the scenario's (default "
+                             f'{Shaping.prefilter_bandwidth:g}), for both controllers')
     parser.add_argument('--plant', default=None, metavar='YAML',
                         help='fly every scenario on this plant file (trms_identify) instead '
                              'of its preset; the Monte Carlo then spreads around it')
     args = parser.parse_args(argv)
     if args.monte_carlo is not None and args.monte_carlo < 0:
         parser.error(f'--monte-carlo must be >= 0, got {args.monte_carlo}')
+    if args.prefilter_bandwidth is not None:
+        try:
+            check(Shaping(prefilter_bandwidth=args.prefilter_bandwidth), 'reference')
+        except ValueError as err:
+            parser.error(f'--prefilter-bandwidth: {err}')
     try:
         if args.paths:
             scenarios = [sc for p in args.paths for sc in load_all(p)]
@@ -452,6 +465,16 @@ def main(argv=None) -> int:
     except (ScenarioError, plant_file.PlantFileError) as err:
         print(f'error: {err}', file=sys.stderr)
         return 2
+    if args.scenario:
+        known = [sc.name for sc in scenarios]
+        unknown = sorted(set(args.scenario) - set(known))
+        if unknown:
+            parser.error(f'--scenario: no scenario named {", ".join(unknown)}; '
+                         f'choose among {", ".join(known)}')
+        scenarios = [sc for sc in scenarios if sc.name in args.scenario]
+    if args.prefilter_bandwidth is not None:
+        scenarios = [replace(sc, prefilter_bandwidth=args.prefilter_bandwidth)
+                     for sc in scenarios]
     if args.duration is not None:
         scenarios = [replace(sc, duration=args.duration) for sc in scenarios]
     if args.monte_carlo is not None:
