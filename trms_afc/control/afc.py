@@ -66,10 +66,8 @@ def fuzzy_basis(e: float, de: float, e_scale: float, de_scale: float) -> np.ndar
     outer product of the two normalised membership vectors (``_memberships``, as the
     kernel computes them); rule j*5 + k.
     """
-    mu = np.empty(5)
-    nu = np.empty(5)
-    _memberships(float(e), float(e_scale), mu)
-    _memberships(float(de), float(de_scale), nu)
+    mu = np.array(_memberships(float(e), float(e_scale)))
+    nu = np.array(_memberships(float(de), float(de_scale)))
     return np.outer(mu, nu).ravel()
 
 
@@ -144,16 +142,26 @@ _P_U = _P_TERMS + TERM_NAMES.index('u')
 
 
 @kernel
-def _memberships(x, scale, mu):
-    """Fill ``mu`` (5,) with the normalised memberships of ``x`` clamped to +/-``scale``."""
+def _gauss(d):
+    """Return exp(-d^2 / 2): a Gaussian membership at ``d`` set widths from its centre."""
+    return math.exp(-0.5 * d * d)
+
+
+@kernel
+def _memberships(x, scale):
+    """
+    Return the 5 normalised memberships of ``x`` clamped to +/-``scale`` (NB .. PB).
+
+    A tuple, not an array: the control step makes no heap allocation.
+    """
     z = min(max(x, -scale), scale) / (scale * SET_WIDTH)
-    total = 0.0
-    for i in range(5):
-        d = z - _CENTRES_OVER_WIDTH[i]
-        mu[i] = math.exp(-0.5 * d * d)
-        total += mu[i]
-    for i in range(5):
-        mu[i] = mu[i] / total
+    m0 = _gauss(z - _CENTRES_OVER_WIDTH[0])
+    m1 = _gauss(z - _CENTRES_OVER_WIDTH[1])
+    m2 = _gauss(z - _CENTRES_OVER_WIDTH[2])
+    m3 = _gauss(z - _CENTRES_OVER_WIDTH[3])
+    m4 = _gauss(z - _CENTRES_OVER_WIDTH[4])
+    total = m0 + m1 + m2 + m3 + m4
+    return (m0 / total, m1 / total, m2 / total, m3 / total, m4 / total)
 
 
 @kernel
@@ -175,10 +183,8 @@ def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u
     # overload); inside it, s is the paper's.
     e_max = gains[_E_MAX, j]
     s = dde + 2.0 * lam * de + lam * lam * min(max(e, -e_max), e_max)
-    mu = np.empty(5)
-    nu = np.empty(5)
-    _memberships(e, gains[_E_SCALE, j], mu)
-    _memberships(de, gains[_DE_SCALE, j], nu)
+    mu = _memberships(e, gains[_E_SCALE, j])
+    nu = _memberships(de, gains[_DE_SCALE, j])
     th = math.tanh(s / gains[_CHI, j])
     u_a = 0.0
     for a in range(5):                  # xi = mu (outer) nu, rule a*5 + b (33), corrected
