@@ -153,9 +153,16 @@ def test_readings_are_stamped_counted_and_flagged(rig):
                                           first.yaw_rate))
     assert first.stamp <= time.monotonic() and first.seq >= 1
     assert first.stale is False and first.implausible is False
-    time.sleep(3e-3)
-    b.advance(3e-3)
-    second = b.read()
+    # A device that has not sampled again yet (a loaded machine can hold the emulator's
+    # thread back) answers with the same sample: flagged stale, not counted as new.
+    deadline = time.monotonic() + 1.0
+    while True:
+        time.sleep(3e-3)
+        b.advance(3e-3)
+        second = b.read()
+        if second.seq != first.seq or time.monotonic() > deadline:
+            break
+        assert second.stale
     assert second.seq > first.seq and second.stamp > first.stamp
     assert b.status()['reads'] >= 2
 
