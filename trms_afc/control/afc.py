@@ -235,31 +235,43 @@ def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u
 
 
 @kernel
-def afc_lanes(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u_limit,
-              adapting, max_step, terms):
-    """Step every lane whose inputs are finite; return how many lanes were rejected."""
-    rejected = 0
+def afc_views(pack):
+    """
+    Return an axis' buffer as ``_afc_lane`` takes it (``ControllerAxis``).
+
+    (Theta, eps_hat, observer values, observer started, gains, u_limit, adapting, max_step,
+    terms): views into ``pack`` and its settings, made once per kernel call.
+    """
+    return (pack[_P_THETA:_P_EPS], pack[_P_EPS], pack[_P_OBSERVED:_P_STARTED],
+            pack[_P_STARTED], pack[_P_GAINS:_P_TERMS], pack[_P_U_LIMIT, 0],
+            pack[_P_ADAPTING, 0] != 0.0, pack[_P_MAX_STEP, 0], pack[_P_TERMS:_P_U_LIMIT])
+
+
+@kernel
+def afc_lanes(angle, r0, r1, r2, dt, pack):
+    """Step every lane whose inputs are finite (``_afc_lane``); count the others in ``pack``."""
+    theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms = \
+        afc_views(pack)
     for j in range(angle.shape[0]):
         if inputs_ok(angle[j], r0[j], r1[j], r2[j], dt):
             _afc_lane(angle[j], r0[j], r1[j], r2[j], dt, theta, eps_hat, observed, started,
                       gains, u_limit, adapting, max_step, terms, j)
         else:
-            rejected += 1
-    return rejected
+            pack[_P_REJECTED, 0] += 1.0
 
 
 @kernel
 def afc_one(angle, r0, r1, r2, dt, pack):
     """
-    As ``afc_lanes`` for one rig with scalar inputs, its arrays in one buffer ``pack``.
+    As ``afc_lanes`` for one rig with scalar inputs; return the command [V].
 
-    Counts a rejected sample in the buffer; returns the command [V].
+    A rejected sample is counted in ``pack`` and the last command held.
     """
     if inputs_ok(angle, r0, r1, r2, dt):
-        _afc_lane(angle, r0, r1, r2, dt, pack[_P_THETA:_P_EPS], pack[_P_EPS],
-                  pack[_P_OBSERVED:_P_STARTED], pack[_P_STARTED], pack[_P_GAINS:_P_TERMS],
-                  pack[_P_U_LIMIT, 0], pack[_P_ADAPTING, 0] != 0.0, pack[_P_MAX_STEP, 0],
-                  pack[_P_TERMS:_P_U_LIMIT], 0)
+        theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms = \
+            afc_views(pack)
+        _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u_limit,
+                  adapting, max_step, terms, 0)
     else:
         pack[_P_REJECTED, 0] += 1.0
     return pack[_P_U, 0]
@@ -347,21 +359,12 @@ class AfcAxis(ControllerAxis):
             afc_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]), float(dt),
                     self._pack)
         else:
-            obs = self.observer
             n = self.lanes
             a, r0, r1, r2 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float),
                                                                   (n,)))
                              for v in (angle, ref[0], ref[1], ref[2]))
-            bad = afc_lanes(a, r0, r1, r2, float(dt), self._theta, self._eps_hat, obs.values,
-                            obs.started, self._gains, self.u_limit, self.adapting,
-                            obs.max_step, self._terms)
-            self.rejected_inputs += int(bad)
+            afc_lanes(a, r0, r1, r2, float(dt), self._pack)
         self.terms_written()
-
-    def kernel_arrays(self):
-        """Return (Theta, eps_hat, observer values, observer started, gains, terms) in place."""
-        obs = self.observer
-        return (self._theta, self._eps_hat, obs.values, obs.started, self._gains, self._terms)
 
 
 @dataclass

@@ -44,6 +44,11 @@ class ControllerAxis:
     _pack = None
 
     @property
+    def pack(self) -> np.ndarray:
+        """Return the axis' kernel buffer (rows, N), in place (``*_views`` reads it)."""
+        return self._pack
+
+    @property
     def u_limit(self) -> float:
         """Return the saturation of the command [V]."""
         return float(self._pack[self.U_LIMIT_ROW, 0])

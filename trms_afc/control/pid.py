@@ -104,30 +104,41 @@ def _pid_lane(angle, r0, r1, dt, integral, history, time_constant, gains, u_limi
 
 
 @kernel
-def pid_lanes(angle, r0, r1, r2, dt, integral, history, time_constants, gains, u_limit,
-              adapting, terms):
-    """Step every lane whose inputs are finite; return how many lanes were rejected."""
-    rejected = 0
+def pid_views(pack):
+    """
+    Return an axis' buffer as ``_pid_lane`` takes it (``ControllerAxis``).
+
+    (integral, rate history, rate time constants, gains, u_limit, adapting, terms): views
+    into ``pack`` and its settings, made once per kernel call.
+    """
+    return (pack[_P_INTEGRAL], pack[_P_HISTORY:_P_TIME_CONSTANT], pack[_P_TIME_CONSTANT],
+            pack[_P_GAINS:_P_TERMS], pack[_P_U_LIMIT, 0], pack[_P_ADAPTING, 0] != 0.0,
+            pack[_P_TERMS:_P_U_LIMIT])
+
+
+@kernel
+def pid_lanes(angle, r0, r1, r2, dt, pack):
+    """Step every lane whose inputs are finite (``_pid_lane``); count the others in ``pack``."""
+    integral, history, time_constants, gains, u_limit, adapting, terms = pid_views(pack)
     for j in range(angle.shape[0]):
         if inputs_ok(angle[j], r0[j], r1[j], r2[j], dt):
             _pid_lane(angle[j], r0[j], r1[j], dt, integral, history, time_constants[j], gains,
                       u_limit, adapting, terms, j)
         else:
-            rejected += 1
-    return rejected
+            pack[_P_REJECTED, 0] += 1.0
 
 
 @kernel
 def pid_one(angle, r0, r1, r2, dt, pack):
     """
-    As ``pid_lanes`` for one rig with scalar inputs, its arrays in one buffer ``pack``.
+    As ``pid_lanes`` for one rig with scalar inputs; return the command [V].
 
-    Counts a rejected sample in the buffer; returns the command [V].
+    A rejected sample is counted in ``pack`` and the last command held.
     """
     if inputs_ok(angle, r0, r1, r2, dt):
-        _pid_lane(angle, r0, r1, dt, pack[_P_INTEGRAL], pack[_P_HISTORY:_P_TIME_CONSTANT],
-                  pack[_P_TIME_CONSTANT, 0], pack[_P_GAINS:_P_TERMS], pack[_P_U_LIMIT, 0],
-                  pack[_P_ADAPTING, 0] != 0.0, pack[_P_TERMS:_P_U_LIMIT], 0)
+        integral, history, time_constants, gains, u_limit, adapting, terms = pid_views(pack)
+        _pid_lane(angle, r0, r1, dt, integral, history, time_constants[0], gains, u_limit,
+                  adapting, terms, 0)
     else:
         pack[_P_REJECTED, 0] += 1.0
     return pack[_P_U, 0]
@@ -202,21 +213,12 @@ class PidAxis(ControllerAxis):
             pid_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]), float(dt),
                     self._pack)
         else:
-            r = self.rate
             n = self.lanes
             a, r0, r1, r2 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float),
                                                                   (n,)))
                              for v in (angle, ref[0], ref[1], ref[2]))
-            bad = pid_lanes(a, r0, r1, r2, float(dt), self._integral, r.values,
-                            r.time_constants, self._gains, self.u_limit, self.adapting,
-                            self._terms)
-            self.rejected_inputs += int(bad)
+            pid_lanes(a, r0, r1, r2, float(dt), self._pack)
         self.terms_written()
-
-    def kernel_arrays(self):
-        """Return (integral, rate history, rate time constants, gains, terms) in place."""
-        r = self.rate
-        return (self._integral, r.values, r.time_constants, self._gains, self._terms)
 
 
 @dataclass

@@ -287,18 +287,15 @@ def _first_step_at(t: float, dt: float) -> int:
     return k
 
 
-def _controller_arrays(ctrl):
-    """Return (kind code, afc arrays, pid arrays, observer sub-steps) for ``loop.run_steps``."""
+def _controller_packs(ctrl):
+    """Return (kind code, AFC buffers, PID buffers) of both axes for ``loop.run_steps``."""
     n = ctrl.axes[0].lanes or 1
-    afc_blank = (np.zeros((1, n)), np.zeros(n), np.zeros((3, n)), np.zeros(n),
-                 np.zeros((1, n)), np.zeros((1, n)))
-    pid_blank = (np.zeros(n), np.zeros((2, n)), np.zeros(n), np.zeros((1, n)),
-                 np.zeros((1, n)))
-    arrays = tuple(axis.kernel_arrays() for axis in ctrl.axes)
+    packs = tuple(axis.pack for axis in ctrl.axes)
     if ctrl.kind == 'afc':
-        steps = np.array([axis.observer.max_step for axis in ctrl.axes])
-        return loop.AFC, arrays, (pid_blank, pid_blank), steps
-    return loop.PID, (afc_blank, afc_blank), arrays, np.zeros(2)
+        blank = np.zeros((pid.PACK_ROWS, n))
+        return loop.AFC, packs, (blank, blank)
+    blank = np.zeros((afc.PACK_ROWS, n))
+    return loop.PID, (blank, blank), packs
 
 
 def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, lanes,
@@ -335,8 +332,7 @@ def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, 
     sense = np.array([1.0 if sensing.ideal else 0.0, sensing.noise_std, sensing.resolution])
     rates = tuple(r.values for r in sensor.rates)
     rate_tc = sensor.rates[0].time_constants
-    code, afc_arrays, pid_arrays, max_step = _controller_arrays(ctrl)
-    adapting = bool(ctrl.axes[0].adapting)
+    code, afc_packs, pid_packs = _controller_packs(ctrl)
     queue = np.zeros((sc.command_delay + 1, 2, n))
     carry = np.zeros((6, n))
     finite = np.ones(n, dtype=np.bool_)
@@ -372,9 +368,9 @@ def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, 
         while k < end:
             k, row = loop.run_steps(k, end, n_steps, every, dt, ctrl_dt, x, plant.table,
                                     start, disturbance, tick0, sense, noise, rates, rate_tc,
-                                    references, code, afc_arrays, pid_arrays,
-                                    float(sc.u_limit), adapting, max_step, queue, carry,
-                                    finite, rejected, log, row)
+                                    references, code, afc_packs, pid_packs,
+                                    float(sc.u_limit), queue, carry, finite, rejected, log,
+                                    row)
             if row == chunk or k > n_steps:
                 part = {name: (log[i, :row, 0] if lanes is None else log[i, :row]).copy()
                         for i, name in enumerate(SERIES)}

@@ -19,8 +19,10 @@ import math
 
 from trms_afc.base.jit import kernel
 from trms_afc.control.afc import _afc_lane
+from trms_afc.control.afc import afc_views
 from trms_afc.control.axis import inputs_ok
 from trms_afc.control.pid import _pid_lane
+from trms_afc.control.pid import pid_views
 from trms_afc.physics.plant import rk4_lane_step
 from trms_afc.physics.plant import saturate_one
 from trms_afc.physics.sensing import encoder_angle
@@ -36,16 +38,17 @@ PID_U_P, PID_U = 2, 5             # rows of the PID terms (pid.TERM_NAMES; u_p, 
 
 
 @kernel
-def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, u_limit, adapting, max_step, j):
+def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, j):
     """
     Step one axis of lane ``j``; return (command, s or NaN, 1 if rejected, 0 if non-finite).
 
-    The command is saturated by the controller (NaN: 0 V); the last flag says whether what
-    it saturated, the sum of its terms, was finite.
+    ``afc`` / ``pid`` are the axis' ``afc_views`` / ``pid_views``. The command is saturated
+    by the controller (NaN: 0 V); the last flag says whether what it saturated, the sum of
+    its terms, was finite.
     """
     rejected = 0
     if kind == AFC:
-        theta, eps_hat, observed, started, gains, terms = afc
+        theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms = afc
         if inputs_ok(angle, r0, r1, r2, dt):
             _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains,
                       u_limit, adapting, max_step, terms, j)
@@ -53,7 +56,7 @@ def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, u_limit, adapting, max_ste
             rejected = 1
         raw = terms[AFC_U_A, j] + terms[AFC_U_A + 1, j] + terms[AFC_U_A + 2, j]
         return terms[AFC_U, j], terms[AFC_S, j], rejected, math.isfinite(raw)
-    integral, history, time_constants, gains, terms = pid
+    integral, history, time_constants, gains, u_limit, adapting, terms = pid
     if inputs_ok(angle, r0, r1, r2, dt):
         _pid_lane(angle, r0, r1, dt, integral, history, time_constants[j], gains, u_limit,
                   adapting, terms, j)
@@ -66,7 +69,7 @@ def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, u_limit, adapting, max_ste
 @kernel
 def run_steps(k0, k1, n_steps, every, plant_dt, ctrl_dt, x, table, d0, disturbance, tick0,
               sensing, noise, rates, rate_time_constant, references, kind, afc, pid, u_limit,
-              adapting, max_step, queue, carry, finite, rejected, log, row):
+              queue, carry, finite, rejected, log, row):
     """
     Run plant steps ``k0`` .. ``k1`` - 1, and the last tick at ``n_steps``; return (k, row).
 
@@ -76,9 +79,9 @@ def run_steps(k0, k1, n_steps, every, plant_dt, ctrl_dt, x, table, d0, disturban
     the encoder jitter draws, ``references`` (T, 11) the time of the tick, r, r', r'', r'''
     of pitch, the same of yaw, the raw pitch and yaw references. ``sensing`` is (ideal,
     noise_std, resolution); ``rates`` the rate histories (2, N) of pitch and yaw, with their
-    time constant (N,). ``afc`` / ``pid`` hold the kernel arrays of both axes (``AfcAxis`` /
-    ``PidAxis.kernel_arrays``) of the controller ``kind``, placeholders of the same types for
-    the other kind; ``max_step`` (2,) the sub-steps of the observers. ``queue`` (D + 1, 2, N)
+    time constant (N,). ``afc`` / ``pid`` hold the buffers of both axes (pitch, yaw:
+    ``ControllerAxis.pack``) of the controller ``kind``, zero buffers of the same shape for
+    the other kind; ``u_limit`` [V] is the motors' own saturation. ``queue`` (D + 1, 2, N)
     holds the commands not yet applied, a ring whose oldest slot is ``carry[0, 0]``;
     ``carry`` (6, N) also the held voltages (rows 1, 2), the last torques (3, 4) and wind
     speed (5). ``finite`` (N,) tells whether every command was finite before its
@@ -88,6 +91,8 @@ def run_steps(k0, k1, n_steps, every, plant_dt, ctrl_dt, x, table, d0, disturban
     """
     lanes = x.shape[1]
     slots = queue.shape[0]
+    afc_pitch, afc_yaw = afc_views(afc[0]), afc_views(afc[1])
+    pid_pitch, pid_yaw = pid_views(pid[0]), pid_views(pid[1])
     ideal = sensing[0] != 0.0
     k = k0
     while k < k1:
@@ -108,12 +113,10 @@ def run_steps(k0, k1, n_steps, every, plant_dt, ctrl_dt, x, table, d0, disturban
                     rate_step(rates[0], j, pitch_m, ctrl_dt, rate_time_constant[j])
                     rate_step(rates[1], j, yaw_m, ctrl_dt, rate_time_constant[j])
                 u_main, s_pitch, bad, ok_pitch = _axis_step(
-                    kind, afc[0], pid[0], pitch_m, ref[1], ref[2], ref[3], ctrl_dt, u_limit,
-                    adapting, max_step[0], j)
+                    kind, afc_pitch, pid_pitch, pitch_m, ref[1], ref[2], ref[3], ctrl_dt, j)
                 rejected[0] += bad
                 u_tail, s_yaw, bad, ok_yaw = _axis_step(
-                    kind, afc[1], pid[1], yaw_m, ref[5], ref[6], ref[7], ctrl_dt, u_limit,
-                    adapting, max_step[1], j)
+                    kind, afc_yaw, pid_yaw, yaw_m, ref[5], ref[6], ref[7], ctrl_dt, j)
                 rejected[1] += bad
                 finite[j] = finite[j] and ok_pitch and ok_yaw
                 queue[tail, 0, j] = saturate_one(u_main, u_limit)
