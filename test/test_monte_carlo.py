@@ -70,6 +70,35 @@ def test_summary_compares_the_same_variants():
                           'afc_better_fraction', 'worst'}
 
 
+def test_recovery_spread_keeps_never_as_inf_and_counts_the_goal():
+    stats = monte_carlo.recovery_stats(np.array([1.0, 4.0, 6.0, np.inf, np.nan]))
+    assert stats['median'] == 6.0
+    assert stats['p95'] == float('inf')
+    assert stats['within_goal'] == pytest.approx(2 / 5)
+    assert stats['never'] == 2      # NaN counts as never, not as a hole
+
+
+def test_an_overload_monte_carlo_reports_each_controllers_recovery():
+    from trms_afc.physics.wind import Gust
+    sc = Scenario(name='gusty', duration=6.0,
+                  reference_pitch=ReferenceSpec('step', 0.1, 30.0, 0.0, 0.2),
+                  reference_yaw=ReferenceSpec('step', 0.2, 30.0, 0.0, 0.2),
+                  wind=WindParams(mean_speed=3.8, gusts=[Gust(2.0, 2.0, 2.0)]),
+                  wind_enabled=True, seed=5)
+    variants = monte_carlo.draw_variants(3, 0.2, sc.seed)
+    end = experiments.overload_end(sc)
+    results = {kind: monte_carlo.run_batch(sc, kind, variants, end) for kind in ('afc', 'pid')}
+    entry = monte_carlo.summarise(sc, variants, 0.2, results)
+    for kind in ('afc', 'pid'):
+        values = results[kind].metrics['recovery_s']
+        assert entry[kind]['recovery'] == monte_carlo.recovery_stats(values)
+    assert 'Recovery after the overload' in monte_carlo.markdown([entry])
+    plain = monte_carlo.summarise(sc, variants, 0.2, {
+        kind: monte_carlo.run_batch(sc, kind, variants) for kind in ('afc', 'pid')})
+    assert 'recovery' not in plain['afc']
+    assert 'Recovery' not in monte_carlo.markdown([plain])
+
+
 def test_diverged_flags_non_finite_runaway_and_over_voltage_lanes():
     m = {'finite': np.array([True, False, True, True]),
          'max_error_raw': np.array([0.1, 0.1, 5.0, 0.1]),

@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 from trms_afc.control.reference import ReferenceSpec
+from trms_afc.simulation.closed_loop import fold_recovery
 from trms_afc.simulation.closed_loop import metrics
+from trms_afc.simulation.closed_loop import RecoveryWatch
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import SERIES
 from trms_afc.simulation.closed_loop import simulate
@@ -227,3 +229,51 @@ def test_a_non_finite_command_marks_the_run_not_finite():
         cl.make_controller = original
     assert not bad.metrics['finite']
     assert np.all(bad.series['u_main'] == 0.0)   # what reached the motor: 0 V
+
+
+def _back_by_definition(t, inside, since, window):
+    """Return when from ``since`` a first ``window`` samples are all inside, or inf."""
+    for k in range(t.size - window + 1):
+        if t[k] >= since and inside[k:k + window].all():
+            return t[k] - since
+    return math.inf
+
+
+def test_recovery_folded_in_stretches_is_the_definition_on_the_whole_run():
+    rng = np.random.default_rng(7)
+    t = np.arange(400) * 0.01
+    # Lanes with runs of all lengths, one never inside, one inside from the start.
+    inside = rng.random((400, 6)) < np.array([0.9, 0.97, 0.99, 0.5, 0.0, 1.0])
+    watch = RecoveryWatch.after(1.0, 0.01, hold=0.2)
+    assert watch.window == 20
+    for cuts in ([], [57, 101, 102, 350], list(range(3, 400, 13))):
+        state = None
+        for part in np.split(np.arange(400), cuts):
+            state = fold_recovery(state, t[part], inside[part], watch)
+        for lane in range(6):
+            assert state['back'][lane] == pytest.approx(
+                _back_by_definition(t, inside[:, lane], 1.0, 20)), (cuts, lane)
+            assert state['first'][lane] == pytest.approx(
+                _back_by_definition(t, inside[:, lane], 1.0, 1)), (cuts, lane)
+    assert math.isinf(state['back'][4]) and state['back'][5] == pytest.approx(0.0)
+
+
+def test_batch_lanes_report_the_recovery_of_their_single_run(monkeypatch):
+    from trms_afc.simulation import closed_loop
+    from trms_afc.simulation import experiments
+    monkeypatch.setattr(closed_loop, 'BATCH_CHUNK', 97)
+    sc = _scenario(duration=10.0, jerks=[Jerk(time=4.0, duration=0.3)])
+    seeds = [3, 9]
+    batch = simulate_batch(sc, 'afc', seeds, recovery_since=4.3)
+    for i, seed in enumerate(seeds):
+        one = simulate(replace(sc, seed=seed), 'afc', recovery_since=4.3)
+        for name in ('recovery_s', 'first_return_s'):
+            assert batch.metrics[name][i] == pytest.approx(one.metrics[name]), name
+        # on the fly and on the logged series: the same answer
+        assert one.metrics['recovery_s'] == pytest.approx(
+            experiments.recovery_time(one.series, 4.3))
+        assert one.metrics['first_return_s'] == pytest.approx(
+            experiments.recovery_time(one.series, 4.3, hold=0.0))
+    first, back = batch.metrics['first_return_s'], batch.metrics['recovery_s']
+    assert np.all(0.0 < first) and np.all(first <= back) and np.any(np.isfinite(back))
+    assert 'recovery_s' not in simulate(sc, 'afc').metrics

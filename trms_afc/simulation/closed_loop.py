@@ -110,12 +110,76 @@ PHYSICAL = ('t', 'ref_pitch', 'ref_yaw', 'raw_pitch', 'raw_yaw', 'pitch', 'yaw',
 SERIES = PHYSICAL + ('s_pitch', 's_yaw')
 
 
-def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: float) -> dict:
+RECOVERY_TOLERANCE = 0.05  # [rad] 'back at the reference' (issue 11)
+RECOVERY_HOLD = 2.0        # [s] it must stay there this long to count as back
+RECOVERY_GOAL = 5.0        # [s] issue 11: back within this long after an overload
+
+
+@dataclass(frozen=True)
+class RecoveryWatch:
+    """When a run counts as back after an overload: ``window`` samples inside, from ``since``."""
+
+    since: float               # [s] the end of the overload
+    window: int                # log samples the errors must stay inside
+    tolerance: float = RECOVERY_TOLERANCE
+
+    @classmethod
+    def after(cls, since: float, dt: float, hold: float = RECOVERY_HOLD,
+              tolerance: float = RECOVERY_TOLERANCE) -> 'RecoveryWatch':
+        """Return the watch for a log sampled every ``dt`` [s], held for ``hold`` [s]."""
+        return cls(float(since), max(1, int(round(hold / dt))), float(tolerance))
+
+
+def within(series: Dict[str, np.ndarray], tolerance: float) -> np.ndarray:
+    """Return, per sample (and lane), whether both raw-reference errors are inside."""
+    return np.maximum(np.abs(series['raw_pitch'] - series['pitch']),
+                      np.abs(series['raw_yaw'] - series['yaw'])) <= tolerance
+
+
+def fold_recovery(state: Optional[dict], t: np.ndarray, inside: np.ndarray,
+                  watch: RecoveryWatch) -> dict:
+    """
+    Fold one stretch of a run into when it got back (``watch``), per lane.
+
+    ``back``: seconds after ``since`` to the first sample from which the errors stay inside
+    for ``window`` samples (later excursions are not held against it); ``first``: to the
+    first sample inside. inf while not yet. Only samples from ``since`` on count; a run of
+    inside samples may span stretches (``run``, ``start`` carry it).
+    """
+    lanes = inside.shape[1:]
+    t = t[:, 0] if t.ndim > 1 else t      # a batch logs the same clock for every lane
+    if state is None:
+        state = {'run': np.zeros(lanes, dtype=np.int64), 'start': np.zeros(lanes),
+                 'back': np.full(lanes, math.inf), 'first': np.full(lanes, math.inf)}
+    if t.size == 0:
+        return state
+    shape = (-1,) + (1,) * len(lanes)
+    counted = inside & (t >= watch.since).reshape(shape)
+    index = np.broadcast_to(np.arange(t.size).reshape(shape), counted.shape)
+    last_break = np.maximum.accumulate(np.where(counted, -1, index), axis=0)
+    carried = last_break < 0
+    run = index - last_break + np.where(carried, state['run'], 0)
+    start = np.where(carried & (state['run'] > 0), state['start'],
+                     t[np.minimum(last_break + 1, t.size - 1)])
+    out = {'run': run[-1].copy(), 'start': start[-1].copy()}
+    for key, window in (('back', watch.window), ('first', 1)):
+        hit = run >= window
+        any_hit = np.any(hit, axis=0)
+        first_hit = np.argmax(hit, axis=0)
+        at = np.take_along_axis(start, first_hit[None], axis=0)[0]
+        new = np.where(any_hit, at - watch.since, math.inf)
+        out[key] = np.where(np.isfinite(state[key]), state[key], new)
+    return out
+
+
+def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: float,
+               recovery: Optional[RecoveryWatch] = None) -> dict:
     """
     Fold one stretch of a run (series along axis 0, lanes after it) into the metric sums.
 
     ``finish(accumulate(None, series, u_limit), dt)`` is ``metrics(series, dt, u_limit)``;
-    a run logged in chunks gives the same metrics up to the order of the sums.
+    a run logged in chunks gives the same metrics up to the order of the sums. With a
+    ``recovery`` watch the sums also say when the run got back after an overload.
     """
     e1 = series['ref_pitch'] - series['pitch']
     e2 = series['ref_yaw'] - series['yaw']
@@ -146,6 +210,10 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
                                          for k in PHYSICAL]),
         'last_u1': np.array(u1[-1]), 'last_u2': np.array(u2[-1]),
     }
+    if recovery is not None:
+        part['recovery'] = fold_recovery(None if sums is None else sums['recovery'],
+                                         series['t'], within(series, recovery.tolerance),
+                                         recovery)
     if sums is None:
         return part
     out = dict(part)
@@ -188,6 +256,10 @@ def finish(sums: dict, dt: float) -> Dict[str, float]:
         'saturation_tail': sums['sat2'] / n,
         'max_abs_u': sums['max_u'],
     }
+    if 'recovery' in sums:
+        # After an overload: until back for the hold, and until first inside [s].
+        out['recovery_s'] = sums['recovery']['back']
+        out['first_return_s'] = sums['recovery']['first']
     out = {k: _value(np.asarray(v, dtype=float)) for k, v in out.items()}
     out['finite'] = _value(np.asarray(sums['finite'], dtype=bool))
     return out
@@ -239,10 +311,16 @@ def _params(sc: Scenario, scale: Dict[str, float] = None):
 
 
 def simulate(sc: Scenario, kind: str, ideal_sensing: Optional[bool] = None,
-             progress=None) -> RunResult:
-    """Run ``sc`` with controller ``kind``; ``ideal_sensing`` overrides the scenario's."""
+             progress=None, recovery_since: Optional[float] = None) -> RunResult:
+    """
+    Run ``sc`` with controller ``kind``; ``ideal_sensing`` overrides the scenario's.
+
+    With ``recovery_since`` [s] (an overload's end) the metrics gain ``recovery_s`` and
+    ``first_return_s`` (``RecoveryWatch``).
+    """
     sensing = _sensing(sc, ideal_sensing)
-    series, sums = _closed_loop(sc, kind, sensing, _params(sc), sc.seed, None, True, progress)
+    series, sums = _closed_loop(sc, kind, sensing, _params(sc), sc.seed, None, True, progress,
+                                recovery_since)
     dt = max(1, int(round(sc.control_period / sc.plant_dt))) * sc.plant_dt
     return RunResult(scenario=sc.name, controller=kind, ideal_sensing=sensing.ideal,
                      series=series, metrics=finish(sums, dt))
@@ -251,7 +329,7 @@ def simulate(sc: Scenario, kind: str, ideal_sensing: Optional[bool] = None,
 def simulate_batch(sc: Scenario, kind: str, seeds: Sequence[int],
                    plant_scales: Sequence[Dict[str, float]] = None,
                    ideal_sensing: Optional[bool] = None, record: bool = False,
-                   progress=None) -> BatchResult:
+                   progress=None, recovery_since: Optional[float] = None) -> BatchResult:
     """
     Run N variants of ``sc`` at once, lane i with ``seeds[i]`` and ``plant_scales[i]``.
 
@@ -260,6 +338,7 @@ def simulate_batch(sc: Scenario, kind: str, seeds: Sequence[int],
     and sensor noise streams are those of that seed, the plant parameters those scalings,
     the reference and the gains are shared. Metrics are folded in chunks (so a long batch
     needs no (samples, N) log); ``record=True`` also returns the series, (samples, N).
+    ``recovery_since`` as for ``simulate``, per lane.
     """
     seeds = [int(v) for v in seeds]
     n = len(seeds)
@@ -270,7 +349,8 @@ def simulate_batch(sc: Scenario, kind: str, seeds: Sequence[int],
         raise ValueError(f'{len(scales)} plant_scales for {n} seeds')
     params = stack_params([_params(sc, scale) for scale in scales])
     sensing = _sensing(sc, ideal_sensing)
-    series, sums = _closed_loop(sc, kind, sensing, params, seeds, n, record, progress)
+    series, sums = _closed_loop(sc, kind, sensing, params, seeds, n, record, progress,
+                                recovery_since)
     dt = max(1, int(round(sc.control_period / sc.plant_dt))) * sc.plant_dt
     return BatchResult(scenario=sc.name, controller=kind, ideal_sensing=sensing.ideal,
                        seeds=seeds, plant_scales=scales, metrics=finish(sums, dt),
@@ -299,7 +379,7 @@ def _controller_packs(ctrl):
 
 
 def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, lanes,
-                 record: bool, progress):
+                 record: bool, progress, recovery_since: Optional[float] = None):
     """
     Run the loop once, for one rig (``lanes`` None) or N lanes; return (series, sums).
 
@@ -319,6 +399,8 @@ def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, 
     dt = sc.plant_dt
     every = max(1, int(round(sc.control_period / dt)))
     ctrl_dt = every * dt
+    watch = (None if recovery_since is None
+             else RecoveryWatch.after(recovery_since, ctrl_dt))
     n_steps = int(round(sc.duration / dt))
     n_log = n_steps // every + 1
     chunk = n_log if lanes is None else min(n_log, BATCH_CHUNK)
@@ -374,7 +456,7 @@ def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, 
             if row == chunk or k > n_steps:
                 part = {name: (log[i, :row, 0] if lanes is None else log[i, :row]).copy()
                         for i, name in enumerate(SERIES)}
-                sums = accumulate(sums, part, sc.u_limit)
+                sums = accumulate(sums, part, sc.u_limit, watch)
                 if record:
                     kept.append(part)
                 row = 0

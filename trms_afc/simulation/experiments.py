@@ -30,9 +30,11 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
                  "pid_rmse", "ratio", "paper_afc", "paper_pid"}],
      "monte_carlo": [{"scenario", "variants", "spread",
                       "afc": {"median", "p5", "p95", "max", "max_error_raw", "max_abs_u",
-                              "diverged"}, "pid": {...}, "ratio": {"median", "p5", "p95",
-                      "max"}, "afc_better_fraction", "worst": {"seed", "scale", "afc",
-                      "pid"}}]}                       (all on rmse_raw; ``monte_carlo``)
+                              "diverged", "recovery" (overload scenarios: {"median",
+                              "p95" [s, null: never], "within_goal", "never"})},
+                      "pid": {...}, "ratio": {"median", "p5", "p95", "max"},
+                      "afc_better_fraction", "worst": {"seed", "scale", "afc", "pid"}}]}
+                      (all on rmse_raw but "recovery"; ``monte_carlo``)
 
 The paper suite runs its Table III and overload scenarios over ``MONTE_CARLO_VARIANTS``
 variants (``--monte-carlo N`` sets N for every scenario, 0 switches it off).
@@ -58,8 +60,14 @@ from trms_afc.simulation import monte_carlo
 from trms_afc.simulation.scenario import load_all
 from trms_afc.physics import plant_file
 from trms_afc.simulation.scenario import ScenarioError
+from trms_afc.simulation.closed_loop import fold_recovery
+from trms_afc.simulation.closed_loop import RECOVERY_GOAL
+from trms_afc.simulation.closed_loop import RECOVERY_HOLD
+from trms_afc.simulation.closed_loop import RECOVERY_TOLERANCE
+from trms_afc.simulation.closed_loop import RecoveryWatch
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
+from trms_afc.simulation.closed_loop import within
 from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import Jerk
 from trms_afc.physics.wind import WindChange
@@ -104,8 +112,6 @@ def paper_suite(duration: float = 60.0):
 
 
 OVERLOAD_DROP = 40.0      # [s] when an overload scenario's wind falls back to 3.8 m/s
-RECOVERY_TOLERANCE = 0.05  # [rad] 'back at the reference' (issue 11)
-RECOVERY_HOLD = 2.0        # [s] it must stay there this long to count as back
 
 
 def overload_scenarios(duration: float = 60.0):
@@ -149,20 +155,13 @@ def recovery_time(series, since: float, tolerance: float = RECOVERY_TOLERANCE,
     Return how long [s] after ``since`` both raw-reference errors get back within ``tolerance``.
 
     Back means: from then on within it for ``hold`` seconds (not a passing crossing; later
-    excursions of the turbulence itself are not held against it). inf if never.
+    excursions of the turbulence itself are not held against it). inf if never. The runs
+    compute the same on the fly (``closed_loop.fold_recovery``).
     """
     t = series['t']
-    inside = np.maximum(np.abs(series['raw_pitch'] - series['pitch']),
-                        np.abs(series['raw_yaw'] - series['yaw'])) <= tolerance
     step = float(t[1] - t[0]) if t.size > 1 else 1.0
-    window = max(1, int(round(hold / step)))
-    # Runs of 'inside' samples: a window starting at k is all inside iff the count of
-    # outside samples in [k, k + window) is 0.
-    outside = np.concatenate(([0], np.cumsum(~inside)))
-    starts = np.arange(t.size - window + 1)
-    ok = (outside[starts + window] - outside[starts] == 0) & (t[starts] >= since)
-    hits = np.nonzero(ok)[0]
-    return float(t[hits[0]] - since) if hits.size else math.inf
+    watch = RecoveryWatch.after(since, step, hold, tolerance)
+    return float(fold_recovery(None, t, within(series, tolerance), watch)['back'])
 
 
 def _run(args):
@@ -171,12 +170,9 @@ def _run(args):
     if ideal == 'monte_carlo':
         variants = monte_carlo.draw_variants(sc.monte_carlo_variants, sc.monte_carlo_spread,
                                              sc.seed)
-        return monte_carlo.run_batch(sc, kind, variants), time.perf_counter() - t0
-    result = simulate(sc, kind, ideal_sensing=ideal)
-    end = overload_end(sc)
-    if end is not None:
-        result.metrics['recovery_s'] = recovery_time(result.series, end)
-        result.metrics['first_return_s'] = recovery_time(result.series, end, hold=0.0)
+        return (monte_carlo.run_batch(sc, kind, variants, overload_end(sc)),
+                time.perf_counter() - t0)
+    result = simulate(sc, kind, ideal_sensing=ideal, recovery_since=overload_end(sc))
     return result, time.perf_counter() - t0
 
 
@@ -285,9 +281,11 @@ def markdown(results, monte_carlo_entries=()) -> str:
     if recoveries:
         lines += ['', f'Recovery after an overload: seconds until both raw errors stay '
                   f'within {RECOVERY_TOLERANCE} rad for {RECOVERY_HOLD:g} s (first back: '
-                  f'until they are first inside it):', '',
-                  '| scenario | controller | recovery [s] | first back [s] |', '|---|---|---|---|']
-        lines += [f'| {name} | {kind.upper()} | {value:.2f} | {first:.2f} |'
+                  f'until they are first inside it; goal: back within {RECOVERY_GOAL:g} s):',
+                  '', '| scenario | controller | recovery [s] | goal met | first back [s] |',
+                  '|---|---|---|---|---|']
+        lines += [f'| {name} | {kind.upper()} | {value:.2f} | '
+                  f'{"yes" if value <= RECOVERY_GOAL else "NO"} | {first:.2f} |'
                   for name, kind, value, first in recoveries]
     if monte_carlo_entries:
         lines += ['', 'Monte Carlo (RMSE against the raw reference [rad]; wind/noise seeds and '

@@ -13,12 +13,16 @@ from dataclasses import dataclass
 import math
 from typing import Dict
 from typing import List
+from typing import Optional
 from typing import Sequence
 
 import numpy as np
 
 from trms_afc.physics.plant import UNCERTAIN
 from trms_afc.simulation.closed_loop import BatchResult
+from trms_afc.simulation.closed_loop import RECOVERY_GOAL
+from trms_afc.simulation.closed_loop import RECOVERY_HOLD
+from trms_afc.simulation.closed_loop import RECOVERY_TOLERANCE
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate_batch
 
@@ -50,9 +54,11 @@ def draw_variants(n: int, spread: float = DEFAULT_SPREAD, seed: int = 0) -> Vari
     return Variants(seeds, scales)
 
 
-def run_batch(sc: Scenario, kind: str, variants: Variants) -> BatchResult:
-    """Run controller ``kind`` on every variant of ``sc`` at once."""
-    return simulate_batch(sc, kind, variants.seeds, variants.scales)
+def run_batch(sc: Scenario, kind: str, variants: Variants,
+              recovery_since: Optional[float] = None) -> BatchResult:
+    """Run controller ``kind`` on every variant of ``sc`` at once (``simulate_batch``)."""
+    return simulate_batch(sc, kind, variants.seeds, variants.scales,
+                          recovery_since=recovery_since)
 
 
 def _finite_or_inf(values) -> np.ndarray:
@@ -97,7 +103,22 @@ def summarise(sc: Scenario, variants: Variants, spread: float,
             max_error_raw=float(np.max(m['max_error_raw'])),
             max_abs_u=float(np.max(m['max_abs_u'])),
             diverged=int(np.count_nonzero(diverged(m, sc.u_limit))))
+        if 'recovery_s' in m:
+            entry[kind]['recovery'] = recovery_stats(m['recovery_s'])
     return entry
+
+
+def recovery_stats(recovery_s) -> Dict[str, float]:
+    """
+    Return the spread of the variants' recovery times [s] after an overload (inf: never).
+
+    Quantiles are taken as sample values (``inverted_cdf``), so a p95 of never stays inf.
+    """
+    values = _finite_or_inf(recovery_s)
+    return {'median': float(np.quantile(values, 0.5, method='inverted_cdf')),
+            'p95': float(np.quantile(values, 0.95, method='inverted_cdf')),
+            'within_goal': float(np.mean(values <= RECOVERY_GOAL)),
+            'never': int(np.count_nonzero(np.isinf(values)))}
 
 
 def plot(entry: dict, results: Dict[str, BatchResult], path) -> None:
@@ -143,4 +164,19 @@ def markdown(entries: Sequence[dict]) -> str:
                      f'{a["p95"]:.4f} | {p["median"]:.4f} / {p["p95"]:.4f} | '
                      f'{r["median"]:.2f} | {r["p5"]:.2f} / {r["p95"]:.2f} / {r["max"]:.2f} | '
                      f'{e["afc_better_fraction"]:.0%} | {a["diverged"]} / {p["diverged"]} |')
+    recovering = [e for e in entries if 'recovery' in e['afc']]
+    if recovering:
+        lines += ['', f'Recovery after the overload over the variants: seconds until both raw '
+                  f'errors stay within {RECOVERY_TOLERANCE} rad for {RECOVERY_HOLD:g} s '
+                  f'(goal: within {RECOVERY_GOAL:g} s):', '',
+                  '| scenario | variants | AFC median / p95 [s] | AFC within goal | AFC never | '
+                  'PID median / p95 [s] | PID within goal | PID never |',
+                  '|---|---|---|---|---|---|---|---|']
+        for e in recovering:
+            cells = []
+            for kind in ('afc', 'pid'):
+                r = e[kind]['recovery']
+                cells.append(f'{r["median"]:.2f} / {r["p95"]:.2f} | {r["within_goal"]:.0%} | '
+                             f'{r["never"]}')
+            lines.append(f'| {e["scenario"]} | {e["variants"]} | {cells[0]} | {cells[1]} |')
     return '\n'.join(lines) + '\n'
