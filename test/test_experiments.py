@@ -165,6 +165,23 @@ def test_trms_tune_runs_end_to_end(tmp_path):
         sc.name for sc in tuning.validation_scenarios()}
 
 
+def test_trms_tune_can_start_from_a_uniform_draw_over_the_box(tmp_path):
+    out = tmp_path / 't.json'
+    assert tuning.main(['--controller', 'pid', '--generations', '1', '--duration', '0.5',
+                        '--workers', '1', '--start-from', 'uniform', '--out', str(out)]) == 0
+    record = json.loads(out.read_text())['pid']
+    assert record['start_from'] == 'uniform'
+    assert record['evaluations'] == 2 * record['candidates_per_generation']
+    # the best of a draw that does not contain the shipped gains is not them
+    assert record['gains'] != {axis: dict(getattr(tuning.DEFAULTS['pid'](), axis).__dict__)
+                               for axis in tuning.AXES}
+    for axis in tuning.AXES:
+        for name, (lo, hi) in tuning.SPACE['pid'].items():
+            assert lo <= record['gains'][axis][name] <= hi
+    with pytest.raises(ValueError, match='start_from'):
+        tuning.tune('pid', generations=1, start_from='random')
+
+
 def _plant_file(tmp_path):
     path = tmp_path / 'rig.yaml'
     plant_file.write(path, make_params('paper', {'T11': 0.7, 'Mg': 1.2, 'B1phi': 0.6}), 'paper')

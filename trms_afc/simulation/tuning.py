@@ -203,13 +203,21 @@ def on_plant(scenarios: List[Scenario], plant: str) -> List[Scenario]:
     return [replace(sc, plant_file=plant) for sc in scenarios] if plant else scenarios
 
 
+STARTS = ('shipped', 'uniform')
+
+
 def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0,
-         workers: int = 2, log=print, plant: str = '') -> dict:
+         workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped') -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
     ``plant``: a plant file (``trms_identify``) to tune on instead of the paper preset.
+    ``start_from``: 'shipped' (the first population around the shipped gains) or 'uniform'
+    (a Latin hypercube over the whole box: a global search, which does not know the shipped
+    gains).
     """
+    if start_from not in STARTS:
+        raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
     from scipy.optimize import differential_evolution
     base = DEFAULTS[kind]()
     names = keys(kind)
@@ -225,6 +233,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     first = np.clip(np.array(start) + INIT_SPREAD * rng.standard_normal(
         (per_generation, len(names))), low, high)
     first[0] = start
+    init = first if start_from == 'shipped' else 'latinhypercube'
     t0 = time.perf_counter()
     ctx = multiprocessing.get_context('fork')
     with ctx.Pool(max(1, workers)) as pool:
@@ -241,13 +250,15 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
                 f'{intermediate_result.fun:.4f} after {len(history)} evaluations '
                 f'({time.perf_counter() - t0:.0f} s)')
         result = differential_evolution(
-            cost, bounds, maxiter=generations, seed=seed, init=first,
+            cost, bounds, maxiter=generations, seed=seed, init=init,
+            popsize=POPSIZE[kind],
             polish=False, tol=0.0, vectorized=True,
             updating='deferred', callback=progress)
     best = vector_to_gains(kind, base, dict(zip(names, np.exp(result.x).tolist())))
     return {'controller': kind, 'optimizer': 'scipy.optimize.differential_evolution',
             'popsize': POPSIZE[kind], 'candidates_per_generation': per_generation,
             'generations': generations, 'evaluations': len(history), 'seed': seed,
+            'start_from': start_from,
             'training': [sc.name for sc in scenarios], 'training_duration_s': duration,
             'start_cost': objective(kind, base, scenarios),
             'cost': float(result.fun), 'wall_s': time.perf_counter() - t0,
@@ -269,6 +280,9 @@ def main(argv=None) -> int:
     parser.add_argument('--workers', type=int, default=2)
     parser.add_argument('--out', default='tuning.json',
                         help='the record, gains included (trms_bringup --gains flies them)')
+    parser.add_argument('--start-from', choices=STARTS, default='shipped',
+                        help='first population around the shipped gains (default) or '
+                             'uniform over the whole search box')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -284,7 +298,7 @@ def main(argv=None) -> int:
     record = {}
     for kind in kinds:
         record[kind] = tune(kind, args.generations, args.seed, args.duration, args.workers,
-                            plant=args.plant)
+                            plant=args.plant, start_from=args.start_from)
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
