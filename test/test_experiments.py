@@ -108,7 +108,10 @@ def test_tuning_scenarios_differ_from_table3_overload_monte_carlo_and_validation
         if sc.monte_carlo_variants:
             mc_seeds |= set(monte_carlo.draw_variants(sc.monte_carlo_variants,
                                                       sc.monte_carlo_spread, sc.seed).seeds)
-    for sc in tuning.tuning_scenarios():
+    training = tuning.tuning_scenarios(with_gust=True)
+    assert [sc.name for sc in training[:-1]] == [sc.name for sc in tuning.tuning_scenarios()]
+    assert training[-1].wind.gusts
+    for sc in training:
         assert sc.name not in suite
         assert sc.wind.mean_speed != WindParams().mean_speed
         assert sc.seed not in mc_seeds

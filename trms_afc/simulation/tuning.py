@@ -38,6 +38,7 @@ from trms_afc.control import afc
 from trms_afc.control import pid
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.physics import plant_file
+from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import WindChange
 from trms_afc.physics.wind import WindParams
 from trms_afc.simulation.closed_loop import Scenario
@@ -65,8 +66,18 @@ OSCILLATION_BAND = (0.3, 3.0)   # [Hz]
 INIT_SPREAD = 0.5   # std of the first population around the start, in log units (x1.65)
 
 
-def tuning_scenarios(duration: float = 25.0) -> List[Scenario]:
-    """Return the scenarios gains are tuned on (none is a Table III or overload scenario)."""
+def tuning_scenarios(duration: float = 25.0, with_gust: bool = False) -> List[Scenario]:
+    """
+    Return the scenarios gains are tuned on (none is a Table III or overload scenario).
+
+    ``with_gust`` adds an overload of its own: a gust that drives the beam onto its stop.
+    """
+    gust = [Scenario(name='tune_gust_overload', duration=duration,
+                     reference_pitch=ReferenceSpec('step', 0.15, 40.0, 0.0, 1.0),
+                     reference_yaw=ReferenceSpec('step', -0.4, 40.0, 0.0, 1.0),
+                     wind=WindParams(mean_speed=3.6, direction_deg=30.0,
+                                     gusts=[Gust(duration * 0.4, 3.3, 3.5)]),
+                     wind_enabled=True, seed=104)]
     return [
         Scenario(name='tune_square_wind', duration=duration,
                  reference_pitch=ReferenceSpec('square', 0.15, 16.0, 0.15, 1.0),
@@ -83,7 +94,7 @@ def tuning_scenarios(duration: float = 25.0) -> List[Scenario]:
                  reference_yaw=ReferenceSpec('step', -0.5, 40.0, 0.0, 1.0),
                  wind=WindParams(mean_speed=4.2, direction_deg=20.0), wind_enabled=True,
                  command_delay=4, seed=103),
-    ]
+    ] + (gust if with_gust else [])
 
 
 def validation_scenarios(duration: float = 40.0) -> List[Scenario]:
@@ -207,14 +218,15 @@ STARTS = ('shipped', 'uniform')
 
 
 def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0,
-         workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped') -> dict:
+         workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
+         with_gust: bool = False) -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
     ``plant``: a plant file (``trms_identify``) to tune on instead of the paper preset.
     ``start_from``: 'shipped' (the first population around the shipped gains) or 'uniform'
     (a Latin hypercube over the whole box: a global search, which does not know the shipped
-    gains).
+    gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``).
     """
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
@@ -225,7 +237,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     bounds = [(math.log(lo), math.log(hi)) for lo, hi in box]
     start = [min(max(math.log(gains_to_vector(kind, base)[k]), lo), hi)
              for k, (lo, hi) in zip(names, bounds)]
-    scenarios = on_plant(tuning_scenarios(duration), plant)
+    scenarios = on_plant(tuning_scenarios(duration, with_gust), plant)
     history = []
     per_generation = POPSIZE[kind] * len(names)
     rng = np.random.default_rng(seed)
@@ -283,6 +295,8 @@ def main(argv=None) -> int:
     parser.add_argument('--start-from', choices=STARTS, default='shipped',
                         help='first population around the shipped gains (default) or '
                              'uniform over the whole search box')
+    parser.add_argument('--with-gust', action='store_true',
+                        help='also train on a gust overload (tune_gust_overload)')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -298,7 +312,8 @@ def main(argv=None) -> int:
     record = {}
     for kind in kinds:
         record[kind] = tune(kind, args.generations, args.seed, args.duration, args.workers,
-                            plant=args.plant, start_from=args.start_from)
+                            plant=args.plant, start_from=args.start_from,
+                            with_gust=args.with_gust)
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
