@@ -1,5 +1,6 @@
 """The paper suite's metrics, held to what the interpreted core gave before the kernels."""
 
+from dataclasses import replace
 import json
 import math
 from pathlib import Path
@@ -7,6 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from trms_afc.control.afc import AfcAxisGains
+from trms_afc.control.afc import AfcGains
+from trms_afc.control.pid import PidAxisGains
+from trms_afc.control.pid import PidGains
 from trms_afc.simulation import experiments
 from trms_afc.simulation import monte_carlo
 from trms_afc.simulation.closed_loop import simulate
@@ -17,7 +22,14 @@ REFERENCE = json.loads((Path(__file__).parent / 'data' / 'paper_suite_reference.
 # Compiled kernels do the same IEEE operations in the same order; what may differ is the
 # last bit of a libm call against numpy's (sin, tanh, exp), amplified over a 60 s run.
 RELATIVE = 1e-9
-SUITE = {sc.name: sc for sc in experiments.paper_suite()}
+# The gains the reference was made with (round 4 of docs/tuning.md), not the shipped ones:
+# this test holds the arithmetic to the interpreted core, whatever gains are tuned later.
+GAINS = dict(
+    afc_gains=AfcGains(**{axis: AfcAxisGains(**g)
+                          for axis, g in REFERENCE['gains']['afc'].items()}),
+    pid_gains=PidGains(**{axis: PidAxisGains(**g)
+                          for axis, g in REFERENCE['gains']['pid'].items()}))
+SUITE = {sc.name: replace(sc, **GAINS) for sc in experiments.paper_suite()}
 
 pytestmark = pytest.mark.slow
 
