@@ -302,3 +302,30 @@ def test_bad_scenario_or_bandwidth_is_refused_before_any_run(argv, named, tmp_pa
     assert stop.value.code == 2
     assert named in capsys.readouterr().err
     assert not (tmp_path / 'o').exists()
+
+
+def test_trms_experiments_flies_the_gains_of_a_tuning_record(tmp_path, monkeypatch, capsys):
+    record = tmp_path / 'tuned.json'
+    record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 3.5},
+                                                    'yaw': {'ki': 50.0}}}}))
+    seen = []
+    monkeypatch.setattr(experiments, 'run_all',
+                        lambda scenarios, **k: (seen.extend(scenarios), ([], []))[1])
+    monkeypatch.setattr(experiments, 'write_outputs', lambda *a, **k: None)
+    monkeypatch.setattr(experiments, 'markdown', lambda *a, **k: '')
+    assert experiments.main(['--gains', str(record), '--out', str(tmp_path / 'o')]) == 0
+    shipped = pid.default_gains()
+    assert seen and all(sc.pid_gains.pitch.kp == 3.5 and sc.pid_gains.yaw.ki == 50.0
+                        and sc.pid_gains.pitch.ki == shipped.pitch.ki
+                        and sc.afc_gains == closed_loop.afc.default_gains() for sc in seen)
+    seen.clear()
+    for bad, says in (({'pid': {'gains': {'pitch': {'kp': -1.0}}}}, 'kp'),
+                      ({'pid': {'gains': {'pitch': {'kq': 1.0}}}}, 'kq'),
+                      ({'pid': {'gains': {'roll': {'kp': 1.0}}}}, 'unknown axis roll'),
+                      ({'lqr': {'gains': {}}}, "unknown controller 'lqr'"),
+                      ([1, 2], 'not a trms_tune record')):
+        record.write_text(json.dumps(bad))
+        assert experiments.main(['--gains', str(record)]) == 2
+        err = capsys.readouterr().err
+        assert says in err and str(record) in err, err
+    assert not seen

@@ -8,6 +8,7 @@ Usage::
     trms_experiments scenarios/           # every *.yaml in a folder
     trms_experiments --out results/ --ideal   # also run every scenario with ideal sensing
     trms_experiments --monte-carlo 100    # every scenario also over 100 variants
+    trms_experiments --gains tuned.json   # fly the gains of a trms_tune record
 
 Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario, plus
 ``table3.png`` (Fig. 16) and ``test5_euclidean.png`` (Fig. 17e) for the paper suite.
@@ -57,6 +58,7 @@ from trms_afc.base.fields import check
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.control.reference import Shaping
 from trms_afc.simulation import monte_carlo
+from trms_afc.simulation import tuning
 from trms_afc.simulation.scenario import load_all
 from trms_afc.physics import plant_file
 from trms_afc.simulation.scenario import ScenarioError
@@ -440,6 +442,9 @@ def main(argv=None) -> int:
                         help='shape every step, square and triangle with this bandwidth '
                              f"[rad/s] instead of the scenario's (default "
                              f'{Shaping.prefilter_bandwidth:g}), for both controllers')
+    parser.add_argument('--gains', default=None, metavar='JSON',
+                        help='fly the gains of a trms_tune record (its --out) instead of the '
+                             'shipped ones, for the controllers it holds')
     parser.add_argument('--plant', default=None, metavar='YAML',
                         help='fly every scenario on this plant file (trms_identify) instead '
                              'of its preset; the Monte Carlo then spreads around it')
@@ -460,7 +465,11 @@ def main(argv=None) -> int:
         if args.plant is not None:
             plant_file.read(args.plant)      # a bad file fails before anything runs
             scenarios = [replace(sc, plant_file=args.plant) for sc in scenarios]
-    except (ScenarioError, plant_file.PlantFileError) as err:
+        if args.gains is not None:
+            recorded = tuning.recorded_gains(args.gains)
+            scenarios = [replace(sc, **{f'{kind}_gains': g for kind, g in recorded.items()})
+                         for sc in scenarios]
+    except (ScenarioError, plant_file.PlantFileError, ValueError) as err:
         print(f'error: {err}', file=sys.stderr)
         return 2
     if args.scenario:

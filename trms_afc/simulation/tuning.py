@@ -27,6 +27,7 @@ from dataclasses import replace
 import json
 import math
 import multiprocessing
+from pathlib import Path
 import sys
 import time
 from typing import Dict
@@ -126,6 +127,49 @@ def vector_to_gains(kind: str, base, vector: Dict[str, object]):
         changes = {k.split('.', 1)[1]: v for k, v in vector.items() if k.startswith(axis + '.')}
         axes[axis] = replace(getattr(base, axis), **changes)
     return type(base)(**axes)
+
+
+def read_record(path) -> Dict[str, Dict[str, Dict[str, float]]]:
+    """
+    Return the gains of a ``trms_tune`` record: {controller: {axis: {gain: value}}}.
+
+    A record may hold one controller or both, and some gains only. ValueError naming the
+    file and what is wrong if it is not such a record.
+    """
+    try:
+        record = json.loads(Path(path).read_text())
+        return {kind: {axis: {name: float(value) for name, value in gains.items()}
+                       for axis, gains in entry['gains'].items()}
+                for kind, entry in record.items()}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise ValueError(f'{path}: not a trms_tune record ({type(err).__name__}: '
+                         f'{err})') from None
+
+
+def recorded_gains(path) -> Dict[str, object]:
+    """
+    Return {controller: gains} of a record (``read_record``) over the shipped gains, checked.
+
+    ValueError names an unknown controller, axis or gain, or a gain out of its range.
+    """
+    out = {}
+    for kind, axes in read_record(path).items():
+        if kind not in DEFAULTS:
+            raise ValueError(f'{path}: unknown controller {kind!r} (known: '
+                             f'{", ".join(DEFAULTS)})')
+        base = DEFAULTS[kind]()
+        unknown = sorted(set(axes) - set(AXES))
+        if unknown:
+            raise ValueError(f'{path}: {kind}: unknown axis {", ".join(unknown)}')
+        try:
+            gains = type(base)(**{axis: replace(getattr(base, axis), **axes.get(axis, {}))
+                                  for axis in AXES})
+            for axis in AXES:
+                getattr(gains, axis).validate(axis)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f'{path}: {kind}: {err}') from None
+        out[kind] = gains
+    return out
 
 
 def keys(kind: str) -> List[str]:

@@ -26,7 +26,6 @@ state); without a recording the monitor's samples are reported the same way.
 import argparse
 import ctypes
 import importlib
-import json
 import os
 from pathlib import Path
 import shutil
@@ -54,6 +53,7 @@ from trms_afc.tools import plot
 from trms_afc.ros import recording
 from trms_afc.tools import run_report
 from trms_afc.control.reference import KINDS
+from trms_afc.simulation import tuning
 from trms_afc.physics.plant import U_LIMIT
 from trms_afc.ros.executor import make_executor
 from trms_afc.ros.executor import shut_down_under_us
@@ -187,13 +187,11 @@ def overrides(args: argparse.Namespace) -> Dict[str, Dict[str, object]]:
 def tuned_gains(path: Path) -> Dict[str, float]:
     """Return the controller parameters of a trms_tune record: ``{'afc.pitch.lam': x}``."""
     try:
-        record = json.loads(Path(path).read_text())
-        return {f'{kind}.{axis}.{name}': float(value)
-                for kind, entry in record.items()
-                for axis, gains in entry['gains'].items() for name, value in gains.items()}
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
-        raise ValueError(f'--gains {path}: not a trms_tune record ({type(err).__name__}: '
-                         f'{err})') from None
+        record = tuning.read_record(path)
+    except ValueError as err:
+        raise ValueError(f'--gains {err}') from None
+    return {f'{kind}.{axis}.{name}': value for kind, axes in record.items()
+            for axis, gains in axes.items() for name, value in gains.items()}
 
 
 def ros_args(node: str, args: argparse.Namespace, changes: Dict[str, object]) -> List[str]:
