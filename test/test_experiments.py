@@ -185,6 +185,26 @@ def test_trms_tune_can_start_from_a_uniform_draw_over_the_box(tmp_path):
         tuning.tune('pid', generations=1, start_from='random')
 
 
+def test_trms_tune_can_start_from_the_gains_of_a_record(tmp_path):
+    start = tmp_path / 'start.json'
+    start.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 3.0}, 'yaw': {'kd': 9.0}}}}))
+    out = tmp_path / 't.json'
+    assert tuning.main(['--controller', 'pid', '--generations', '1', '--duration', '0.5',
+                        '--workers', '1', '--start-gains', str(start), '--out', str(out)]) == 0
+    record = json.loads(out.read_text())['pid']
+    assert record['start_gains']['pitch']['kp'] == 3.0
+    assert record['start_gains']['yaw']['kd'] == 9.0
+    assert record['start_gains']['pitch']['ki'] == pid.default_gains().pitch.ki
+    begun = tuning.recorded_gains(start)['pid']
+    short = [replace(sc, duration=0.5) for sc in tuning.tuning_scenarios()]
+    # (a batch sums in another order than one run: the loop amplifies the last bits)
+    assert record['start_cost'] == pytest.approx(tuning.objective('pid', begun, short),
+                                                 rel=2e-3)
+    start.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': -3.0}}}}))
+    with pytest.raises(SystemExit):
+        tuning.main(['--controller', 'pid', '--start-gains', str(start)])
+
+
 def _plant_file(tmp_path):
     path = tmp_path / 'rig.yaml'
     plant_file.write(path, make_params('paper', {'T11': 0.7, 'Mg': 1.2, 'B1phi': 0.6}), 'paper')

@@ -263,19 +263,20 @@ STARTS = ('shipped', 'uniform')
 
 def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0,
          workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
-         with_gust: bool = False) -> dict:
+         with_gust: bool = False, base=None) -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
     ``plant``: a plant file (``trms_identify``) to tune on instead of the paper preset.
     ``start_from``: 'shipped' (the first population around the shipped gains) or 'uniform'
     (a Latin hypercube over the whole box: a global search, which does not know the shipped
-    gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``).
+    gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``). ``base``:
+    the gains to start from and to keep the untuned entries of (default: the shipped ones).
     """
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
     from scipy.optimize import differential_evolution
-    base = DEFAULTS[kind]()
+    base = base if base is not None else DEFAULTS[kind]()
     names = keys(kind)
     box = [SPACE[kind][k.split('.', 1)[1]] for k in names]
     bounds = [(math.log(lo), math.log(hi)) for lo, hi in box]
@@ -316,6 +317,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             'generations': generations, 'evaluations': len(history), 'seed': seed,
             'start_from': start_from,
             'training': [sc.name for sc in scenarios], 'training_duration_s': duration,
+            'start_gains': {axis: dict(getattr(base, axis).__dict__) for axis in AXES},
             'start_cost': objective(kind, base, scenarios),
             'cost': float(result.fun), 'wall_s': time.perf_counter() - t0,
             'plant': plant or 'paper',
@@ -339,6 +341,9 @@ def main(argv=None) -> int:
     parser.add_argument('--start-from', choices=STARTS, default='shipped',
                         help='first population around the shipped gains (default) or '
                              'uniform over the whole search box')
+    parser.add_argument('--start-gains', default=None, metavar='JSON',
+                        help='start from the gains of a trms_tune record instead of the '
+                             'shipped ones (e.g. docs/tuning_round4.json)')
     parser.add_argument('--with-gust', action='store_true',
                         help='also train on a gust overload (tune_gust_overload)')
     parser.add_argument('--plant', default='', metavar='YAML',
@@ -353,11 +358,17 @@ def main(argv=None) -> int:
         except plant_file.PlantFileError as err:
             parser.error(str(err))
     kinds = ['afc', 'pid'] if args.controller == 'both' else [args.controller]
+    starts = {}
+    if args.start_gains:
+        try:
+            starts = recorded_gains(args.start_gains)
+        except ValueError as err:
+            parser.error(f'--start-gains {err}')
     record = {}
     for kind in kinds:
         record[kind] = tune(kind, args.generations, args.seed, args.duration, args.workers,
                             plant=args.plant, start_from=args.start_from,
-                            with_gust=args.with_gust)
+                            with_gust=args.with_gust, base=starts.get(kind))
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
