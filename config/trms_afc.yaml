@@ -120,15 +120,15 @@
         e_max: 0.944  # [0.01, 10]
     pid:
       pitch:
-        kp: 2.18  # [0, 500]
-        ki: 67.0  # [0, 500]
-        kd: 17.5  # [0, 500]
-        derivative_cutoff_hz: 6.73  # [0.1, 500]
+        kp: 1.18  # [0, 500]
+        ki: 66.6  # [0, 500]
+        kd: 18.6  # [0, 500]
+        derivative_cutoff_hz: 5.98  # [0.1, 500]
       yaw:
-        kp: 4.39  # [0, 500]
-        ki: 101.0  # [0, 500]
-        kd: 18.4  # [0, 500]
-        derivative_cutoff_hz: 2.08  # [0.1, 500]
+        kp: 8.06  # [0, 500]
+        ki: 58.1  # [0, 500]
+        kd: 17.7  # [0, 500]
+        derivative_cutoff_hz: 2.28  # [0.1, 500]
 /**/reference_generator:
   ros__parameters:
     rate_hz: 100.0  # [1, 2000]

@@ -1,6 +1,7 @@
 """Tests of the experiments command, the shipped tuned gains and the paper suite."""
 
 import json
+import math
 from pathlib import Path
 from dataclasses import replace
 
@@ -155,6 +156,8 @@ def test_oscillation_finds_a_sustained_one():
     assert osc['peak_hz'] == pytest.approx(0.6, abs=0.03)
     assert osc['band_rms'] == pytest.approx(0.05 / np.sqrt(2), rel=0.05)
     assert tuning.oscillation(s, 'yaw')['band_rms'] < 1e-4
+    short = {k: v[t < 5.0] for k, v in s.items()}    # nothing after the settling time
+    assert all(math.isnan(v) for v in tuning.oscillation(short, 'pitch').values())
 
 
 def test_trms_tune_runs_end_to_end(tmp_path):
@@ -349,3 +352,43 @@ def test_trms_experiments_flies_the_gains_of_a_tuning_record(tmp_path, monkeypat
         err = capsys.readouterr().err
         assert says in err and str(record) in err, err
     assert not seen
+
+
+_HELD_OUT = tuning.validation_scenarios
+
+
+def _short_checks(duration=1.0):
+    return [replace(sc, duration=duration) for sc in _HELD_OUT()]
+
+
+def test_held_out_figures_over_seeds_are_the_spread_of_single_runs():
+    gains = pid.default_gains()
+    sc = _short_checks(2.0)[:1]
+    checks = tuning.validate('pid', gains, sc, seeds=(301, 302, 303))
+    alone = [simulate(replace(sc[0], seed=s, pid_gains=gains), 'pid').metrics['rmse_raw']
+             for s in (301, 302, 303)]
+    spread = checks[0]['over_seeds']
+    assert spread['seeds'] == 3
+    assert spread['mean'] == pytest.approx(np.mean(alone), rel=1e-6)
+    assert spread['sd'] == pytest.approx(np.std(alone), rel=1e-3, abs=1e-9)
+    assert spread['max'] == pytest.approx(max(alone), rel=1e-6)
+    assert tuning.held_out_score(checks) == spread['mean']
+    assert not set(tuning.VALIDATION_SEEDS) & {sc.seed for sc in tuning.tuning_scenarios(
+        with_gust=True) + tuning.validation_scenarios()}
+
+
+def test_trms_tune_validate_ranks_the_shipped_and_recorded_gains(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(tuning, 'validation_scenarios', _short_checks)
+    record = tmp_path / 'r.json'
+    record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 0.5}}}}))
+    assert tuning.main(['--validate', str(record)]) == 0
+    out = capsys.readouterr().out
+    table = [line for line in out.splitlines() if line.startswith('| PID') or
+             line.startswith('| AFC')]
+    assert len(table) == 3     # shipped AFC and PID, the record's PID
+    assert any(str(record) in line for line in table)
+    record.write_text('{}')
+    assert tuning.main(['--validate', str(record)]) == 0   # an empty record adds nothing
+    record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': -1.0}}}}))
+    with pytest.raises(SystemExit):
+        tuning.main(['--validate', str(record)])

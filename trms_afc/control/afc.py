@@ -376,7 +376,11 @@ class AfcGains:
 
 
 def default_gains() -> AfcGains:
-    """Return the shipped, tuned gains (round 4 of docs/tuning.md, 3 significant digits)."""
+    """
+    Return the shipped, tuned gains (3 significant digits).
+
+    Round 4 of docs/tuning.md: of its searches, the one with the AFC's best held-out score.
+    """
     return AfcGains(
         pitch=AfcAxisGains(lam=2.93, gamma=6.6, sigma=0.0114, eta=0.472, sigma_eps=0.0493,
                            chi=2.93, beta=1.63, e_scale=0.486, de_scale=1.88,

@@ -230,10 +230,15 @@ class PidGains:
 
 
 def default_gains() -> PidGains:
-    """Return the shipped, tuned gains (round 4 of docs/tuning.md, same procedure as the AFC's)."""
+    """
+    Return the shipped, tuned gains (3 significant digits).
+
+    Round 5 with the gust in training: of the searches of docs/tuning.md, the one with the
+    best held-out score for the PID (the AFC's best is its round 4).
+    """
     return PidGains(
-        pitch=PidAxisGains(kp=2.18, ki=67.0, kd=17.5, derivative_cutoff_hz=6.73),
-        yaw=PidAxisGains(kp=4.39, ki=101.0, kd=18.4, derivative_cutoff_hz=2.08))
+        pitch=PidAxisGains(kp=1.18, ki=66.6, kd=18.6, derivative_cutoff_hz=5.98),
+        yaw=PidAxisGains(kp=8.06, ki=58.1, kd=17.7, derivative_cutoff_hz=2.28))
 
 
 class PidTwoAxisController(TwoAxisController):

@@ -226,6 +226,8 @@ def oscillation(series, axis: str, settle: float = 5.0) -> Dict[str, float]:
     """
     t = series['t']
     keep = t >= settle
+    if np.count_nonzero(keep) < 2:
+        return {'band_rms': math.nan, 'peak_hz': math.nan}     # a run too short to tell
     err = series[f'raw_{axis}'][keep] - series[axis][keep]
     err = err - np.mean(err)
     dt = float(t[1] - t[0])
@@ -239,18 +241,72 @@ def oscillation(series, axis: str, settle: float = 5.0) -> Dict[str, float]:
     return {'band_rms': rms, 'peak_hz': peak}
 
 
-def validate(kind: str, gains, scenarios=None) -> List[dict]:
-    """Run ``gains`` on the held-out scenarios; return what each run measured."""
+# Wind and sensor-noise seeds of the held-out spread: one seed is one gust history, and the
+# held-out figures of two tunings can differ by less than one seed's luck.
+VALIDATION_SEEDS = tuple(range(301, 321))
+
+
+def validate(kind: str, gains, scenarios=None, seeds=VALIDATION_SEEDS) -> List[dict]:
+    """
+    Run ``gains`` on the held-out scenarios; return what each run measured.
+
+    Each scenario runs with its own seed (every figure) and over ``seeds`` (``over_seeds``:
+    mean, sd and max of the RMSE against the raw reference, one batch).
+    """
     out = []
     for sc in scenarios or validation_scenarios():
-        res = simulate(replace(sc, **{f'{kind}_gains': gains}), kind)
+        sc = replace(sc, **{f'{kind}_gains': gains})
+        res = simulate(sc, kind)
         m = res.metrics
-        out.append({'scenario': sc.name, 'rmse_raw': m['rmse_raw'],
-                    'saturation_main': m['saturation_main'],
-                    'saturation_tail': m['saturation_tail'],
-                    'control_variation': m['control_variation'],
-                    'oscillation': {axis: oscillation(res.series, axis) for axis in AXES}})
+        entry = {'scenario': sc.name, 'rmse_raw': m['rmse_raw'],
+                 'saturation_main': m['saturation_main'],
+                 'saturation_tail': m['saturation_tail'],
+                 'control_variation': m['control_variation'],
+                 'oscillation': {axis: oscillation(res.series, axis) for axis in AXES}}
+        if seeds:
+            spread = np.atleast_1d(simulate_batch(sc, kind, list(seeds)).metrics['rmse_raw'])
+            entry['over_seeds'] = {'seeds': len(seeds), 'mean': float(np.mean(spread)),
+                                   'sd': float(np.std(spread)), 'max': float(np.max(spread))}
+        out.append(entry)
     return out
+
+
+def held_out_score(validation: List[dict]) -> float:
+    """Return the mean over the held-out scenarios of their mean RMSE over the seeds [rad]."""
+    return float(np.mean([v['over_seeds']['mean'] for v in validation]))
+
+
+def validate_records(paths, seeds=VALIDATION_SEEDS, log=print) -> List[dict]:
+    """
+    Validate the shipped gains and those of each record (``recorded_gains``), per controller.
+
+    Return one row per (gains, controller): its ``validate`` entries and ``held_out_score``;
+    the lowest score of a controller is how a round is chosen (docs/tuning.md).
+    """
+    sources = [('shipped', {kind: make() for kind, make in DEFAULTS.items()})]
+    sources += [(str(path), recorded_gains(path)) for path in paths]
+    rows = []
+    for name, found in sources:
+        for kind, gains in found.items():
+            checks = validate(kind, gains, seeds=seeds)
+            rows.append({'gains': name, 'controller': kind, 'validation': checks,
+                         'score': held_out_score(checks)})
+            log(f'[{kind}] {name}: held-out score {rows[-1]["score"]:.4f} rad')
+    return rows
+
+
+def validation_markdown(rows: List[dict]) -> str:
+    """Render ``validate_records`` rows as a Markdown table."""
+    names = [v['scenario'] for v in rows[0]['validation']] if rows else []
+    lines = ['| controller | gains | ' + ' | '.join(
+        f'{n}: own seed / mean +/- sd over seeds' for n in names) + ' | score |',
+        '|---' * (len(names) + 3) + '|']
+    for r in sorted(rows, key=lambda r: (r['controller'], r['score'])):
+        cells = [f'{v["rmse_raw"]:.4f} / {v["over_seeds"]["mean"]:.4f} +/- '
+                 f'{v["over_seeds"]["sd"]:.4f}' for v in r['validation']]
+        lines.append(f'| {r["controller"].upper()} | {r["gains"]} | ' + ' | '.join(cells)
+                     + f' | {r["score"]:.4f} |')
+    return '\n'.join(lines) + '\n'
 
 
 def on_plant(scenarios: List[Scenario], plant: str) -> List[Scenario]:
@@ -346,6 +402,10 @@ def main(argv=None) -> int:
                              'shipped ones (e.g. docs/tuning_round4.json)')
     parser.add_argument('--with-gust', action='store_true',
                         help='also train on a gust overload (tune_gust_overload)')
+    parser.add_argument('--validate', nargs='*', default=None, metavar='JSON',
+                        help='tune nothing: check the shipped gains and those of these '
+                             'records on the held-out scenarios, over '
+                             f'{len(VALIDATION_SEEDS)} seeds each')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -357,6 +417,13 @@ def main(argv=None) -> int:
             plant_file.read(args.plant)
         except plant_file.PlantFileError as err:
             parser.error(str(err))
+    if args.validate is not None:
+        try:
+            rows = validate_records(args.validate)
+        except ValueError as err:
+            parser.error(f'--validate {err}')
+        print(validation_markdown(rows), end='')
+        return 0
     kinds = ['afc', 'pid'] if args.controller == 'both' else [args.controller]
     starts = {}
     if args.start_gains:
@@ -376,7 +443,9 @@ def main(argv=None) -> int:
             osc = ', '.join(f'{a} {v["oscillation"][a]["band_rms"]:.4f} rad at '
                             f'{v["oscillation"][a]["peak_hz"]:.2f} Hz' for a in AXES)
             print(f'    held out {v["scenario"]}: rmse raw {v["rmse_raw"]:.4f}, saturation '
-                  f'{v["saturation_main"]:.0%} / {v["saturation_tail"]:.0%}, oscillation {osc}')
+                  f'{v["saturation_main"]:.0%} / {v["saturation_tail"]:.0%}, oscillation {osc}; '
+                  f'over {v["over_seeds"]["seeds"]} seeds {v["over_seeds"]["mean"]:.4f} +/- '
+                  f'{v["over_seeds"]["sd"]:.4f}')
         print(json.dumps(r['gains'], indent=2))
     with open(args.out, 'w') as f:
         json.dump(record, f, indent=2)
