@@ -46,6 +46,7 @@ from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
 from trms_afc.simulation.closed_loop import simulate_batch
 from trms_afc.simulation.monte_carlo import diverged
+from trms_afc.simulation.records import read_record
 
 SPACE = {
     'afc': {'lam': (0.5, 10.0), 'gamma': (0.1, 300.0), 'sigma': (1e-4, 0.1),
@@ -127,23 +128,6 @@ def vector_to_gains(kind: str, base, vector: Dict[str, object]):
         changes = {k.split('.', 1)[1]: v for k, v in vector.items() if k.startswith(axis + '.')}
         axes[axis] = replace(getattr(base, axis), **changes)
     return type(base)(**axes)
-
-
-def read_record(path) -> Dict[str, Dict[str, Dict[str, float]]]:
-    """
-    Return the gains of a ``trms_tune`` record: {controller: {axis: {gain: value}}}.
-
-    A record may hold one controller or both, and some gains only. ValueError naming the
-    file and what is wrong if it is not such a record.
-    """
-    try:
-        record = json.loads(Path(path).read_text())
-        return {kind: {axis: {name: float(value) for name, value in gains.items()}
-                       for axis, gains in entry['gains'].items()}
-                for kind, entry in record.items()}
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
-        raise ValueError(f'{path}: not a trms_tune record ({type(err).__name__}: '
-                         f'{err})') from None
 
 
 def recorded_gains(path) -> Dict[str, object]:

@@ -53,7 +53,7 @@ from trms_afc.tools import plot
 from trms_afc.ros import recording
 from trms_afc.tools import run_report
 from trms_afc.control.reference import KINDS
-from trms_afc.simulation import tuning
+from trms_afc.simulation import records
 from trms_afc.physics.plant import U_LIMIT
 from trms_afc.ros.executor import make_executor
 from trms_afc.ros.executor import shut_down_under_us
@@ -187,7 +187,7 @@ def overrides(args: argparse.Namespace) -> Dict[str, Dict[str, object]]:
 def tuned_gains(path: Path) -> Dict[str, float]:
     """Return the controller parameters of a trms_tune record: ``{'afc.pitch.lam': x}``."""
     try:
-        record = tuning.read_record(path)
+        record = records.read_record(path)
     except ValueError as err:
         raise ValueError(f'--gains {err}') from None
     return {f'{kind}.{axis}.{name}': value for kind, axes in record.items()

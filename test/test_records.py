@@ -1,0 +1,25 @@
+"""Check reading trms_tune records back: partial records, and what is wrong with a bad one."""
+
+import json
+
+import pytest
+
+from trms_afc.simulation.records import read_record
+
+
+def test_a_partial_record_gives_its_gains_as_floats(tmp_path):
+    path = tmp_path / 'r.json'
+    path.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 3}}, 'cost': 0.2}}))
+    assert read_record(path) == {'pid': {'pitch': {'kp': 3.0}}}
+
+
+@pytest.mark.parametrize('text', ['[1, 2]', '{"pid": {}}', '{"pid": {"gains": 3}}',
+                                  '{"pid": {"gains": {"pitch": {"kp": "x"}}}}', 'not json'])
+def test_what_is_not_a_record_is_named(tmp_path, text):
+    path = tmp_path / 'r.json'
+    path.write_text(text)
+    with pytest.raises(ValueError, match='not a trms_tune record') as err:
+        read_record(path)
+    assert str(path) in str(err.value)
+    with pytest.raises(ValueError, match='not a trms_tune record'):
+        read_record(tmp_path / 'missing.json')
