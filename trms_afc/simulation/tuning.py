@@ -27,7 +27,6 @@ from dataclasses import replace
 import json
 import math
 import multiprocessing
-from pathlib import Path
 import sys
 import time
 from typing import Dict
