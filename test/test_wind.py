@@ -4,6 +4,7 @@ Check the wind model: Dryden scales, turbulence statistics, drag torques, ramps,
 Reference values are those of shared/notes/model-notes.md ("Wind").
 """
 
+from dataclasses import replace
 import math
 
 import numpy as np
@@ -248,3 +249,33 @@ def test_passed_gusts_are_dropped_and_at_most_max_pending_wait():
     _speeds(model, 1e-3, 1.0)
     assert model._gusts == []
     model.add_gust(Gust(time=5.0, speed=1.0, length=0.5))   # room again
+
+
+def test_one_rig_steps_equal_advancing_over_the_same_times():
+    # step() has a path of its own for one rig (no arrays): it must give advance()'s numbers.
+    params = WindParams(ramp_time=0.5, gusts=[Gust(time=0.3, speed=1.0, length=0.5)])
+    stepped = WindModel(params, seed=5)
+    advanced = WindModel(params, seed=5)
+    times = np.arange(1500) * 1e-3
+    for m in (stepped, advanced):
+        m.set_enabled(True, 0.1)
+    speeds, w_pitch, w_yaw = [], [], []
+    for t in times[:700]:
+        w = stepped.step(float(t), 1e-3)
+        speeds.append(stepped.speed)
+        w_pitch.append(w[0])
+        w_yaw.append(w[1])
+    stepped.set_params(replace(params, mean_speed=5.0))
+    advanced_out = [advanced.advance(times[:700], 1e-3)]
+    advanced.set_params(replace(params, mean_speed=5.0))
+    for t in times[700:]:
+        w = stepped.step(float(t), 1e-3)
+        speeds.append(stepped.speed)
+        w_pitch.append(w[0])
+        w_yaw.append(w[1])
+    advanced_out.append(advanced.advance(times[700:], 1e-3))
+    got = np.array([speeds, w_pitch, w_yaw])
+    want = np.concatenate([np.array(part)[:, :, 0] for part in advanced_out], axis=1)
+    assert np.array_equal(got, want)
+    assert stepped.speed == advanced.speed and not stepped._gusts and not advanced._gusts
+    assert isinstance(stepped.speed, float) and isinstance(stepped.torques[0], float)

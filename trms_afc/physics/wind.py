@@ -200,14 +200,29 @@ def wind_steps(turbulence, noise, times, a, b, mean_speed, v_ref, gusts, level, 
         t = times[i]
         scale = fan_level(level, t)
         for j in range(turbulence.shape[0]):
-            turbulence[j] = a * turbulence[j] + b * noise[i, j]
-            # Gusts are bursts of the fan: they scale with it, and vanish when it is off.
-            speed = mean_speed + turbulence[j]
-            for g in range(gusts.shape[0]):
-                speed += gust_one(gusts[g, 0], gusts[g, 1], gusts[g, 2], t, v_ref)
-            speed *= scale
+            speed, w_pitch[i, j], w_yaw[i, j] = _wind_lane(
+                turbulence, j, noise[i, j], t, scale, a, b, mean_speed, v_ref, gusts, drag)
             speeds[i, j] = speed
-            w_pitch[i, j], w_yaw[i, j] = drag_one(speed, drag)
+
+
+@kernel
+def _wind_lane(turbulence, j, noise, t, scale, a, b, mean_speed, v_ref, gusts, drag):
+    """Advance lane ``j``'s turbulence by one step at ``t``; return (speed, w_pitch, w_yaw)."""
+    turbulence[j] = a * turbulence[j] + b * noise
+    # Gusts are bursts of the fan: they scale with it, and vanish when it is off.
+    speed = mean_speed + turbulence[j]
+    for g in range(gusts.shape[0]):
+        speed += gust_one(gusts[g, 0], gusts[g, 1], gusts[g, 2], t, v_ref)
+    speed *= scale
+    w_pitch, w_yaw = drag_one(speed, drag)
+    return speed, w_pitch, w_yaw
+
+
+@kernel
+def wind_one(turbulence, noise, t, a, b, mean_speed, v_ref, gusts, level, drag):
+    """``wind_steps`` for one rig and one step, without arrays in or out (the driver's)."""
+    return _wind_lane(turbulence, 0, noise, t, fan_level(level, t), a, b, mean_speed, v_ref,
+                      gusts, drag)
 
 
 class WindModel:
@@ -274,23 +289,14 @@ class WindModel:
         Returns (speed, w_pitch, w_yaw), each (K, N) (N = 1 for one rig): what ``step``
         would give at each of the times in turn.
         """
-        if dt != self._dt_cached:
-            a = math.exp(-dt * self._v_ref / self._length_u)
-            self._dt_cached = dt
-            self._coeffs = (a, self.sigma_u * math.sqrt(1.0 - a * a))
-        a, b = self._coeffs
+        a, b = self._coefficients(dt)
         count = times.shape[0]
         out = np.empty((3, count, self._turbulence.shape[0]))
         wind_steps(self._turbulence, self._noise.take(count)[:, 0, :], times, a, b,
                    self.params.mean_speed, self._v_ref, self._gust_rows, self._level,
                    self._drag, out[0], out[1], out[2])
-        if self._gusts and count:
-            # A gust that has passed is dropped: every step would otherwise visit it again.
-            t = times[-1]
-            left = [g for g in self._gusts if (t - g.time) * self._v_ref < 2.0 * g.length]
-            if len(left) != len(self._gusts):
-                self._set_gusts(left)
         if count:
+            self._drop_passed_gusts(times[-1])
             last = out[:, -1, 0] if self.lanes is None else out[:, -1, :].copy()
             self.speed = float(last[0]) if self.lanes is None else last[0]
             self.torques = ((float(last[1]), float(last[2])) if self.lanes is None
@@ -299,8 +305,33 @@ class WindModel:
 
     def step(self, t: float, dt: float) -> Tuple[float, float]:
         """Advance by ``dt`` and return the (pitch, yaw) torques [N m] at time ``t``."""
-        self.advance(np.array([float(t)]), dt)
+        if self.lanes is not None:
+            self.advance(np.array([float(t)]), dt)
+            return self.torques
+        # One rig, once per plant step in the driver: no arrays made, the same arithmetic.
+        a, b = self._coefficients(dt)
+        speed, w_pitch, w_yaw = wind_one(self._turbulence, self._noise.next()[0], float(t), a,
+                                         b, self.params.mean_speed, self._v_ref,
+                                         self._gust_rows, self._level, self._drag)
+        self._drop_passed_gusts(t)
+        self.speed = speed
+        self.torques = (w_pitch, w_yaw)
         return self.torques
+
+    def _coefficients(self, dt: float) -> Tuple[float, float]:
+        """Return the Gauss-Markov (a, b) of a step ``dt``, computed once per ``dt``."""
+        if dt != self._dt_cached:
+            a = math.exp(-dt * self._v_ref / self._length_u)
+            self._dt_cached = dt
+            self._coeffs = (a, self.sigma_u * math.sqrt(1.0 - a * a))
+        return self._coeffs
+
+    def _drop_passed_gusts(self, t: float) -> None:
+        # A gust that has passed is dropped: every step would otherwise visit it again.
+        if self._gusts:
+            left = [g for g in self._gusts if (t - g.time) * self._v_ref < 2.0 * g.length]
+            if len(left) != len(self._gusts):
+                self._set_gusts(left)
 
 
 # Gusts (or jerks) scheduled or under way at once; a storm of ~/gust calls beyond it is

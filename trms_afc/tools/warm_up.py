@@ -5,7 +5,8 @@ Compile every kernel once, so that the first node or run after an install starts
 second of Test 4 under wind with each controller, for one rig and for two lanes, with the
 encoder model and with ideal sensing, and takes one derivative of the plant; then it steps,
 as the nodes and tools do, each controller (both axes at once and one axis), the plant,
-the sensor, the observer and the open-loop integration, for one rig and for two lanes.
+the sensor, the observer, the wind and the open-loop integration, for one rig and for two
+lanes.
 That reaches every kernel (``jit.KERNELS``; a test checks). The machine code lands in the
 cache of ``trms_afc.base.jit`` and later processes load it. Without numba (``TRMS_JIT=0``)
 it only checks that the kernels run.
@@ -23,6 +24,7 @@ from trms_afc.control.controllers import make_controller
 from trms_afc.control.observer import AccelerationObserver
 from trms_afc.physics import plant
 from trms_afc.physics import sensing
+from trms_afc.physics import wind
 from trms_afc.simulation import closed_loop
 from trms_afc.simulation import experiments
 
@@ -54,6 +56,7 @@ def warm_up(duration: float = 0.1) -> float:
         observer = AccelerationObserver(lanes=lanes)
         observer.update(angle, 2e-3)
         observer.update(angle, 2e-3)
+        wind.WindModel(seed=1 if lanes is None else list(range(lanes))).step(0.0, 1e-3)
     return time.perf_counter() - t0
 
 
