@@ -297,6 +297,10 @@ class AfcAxis(ControllerAxis):
     U_LIMIT_ROW = _P_U_LIMIT
     ADAPTING_ROW = _P_ADAPTING
     REJECTED_ROW = _P_REJECTED
+    GAIN_COLUMNS = AFC_GAIN_COLUMNS
+    ESTIMATOR_GAIN = 'observer_bandwidth'
+    one_kernel = staticmethod(afc_one)        # (35)-(55) for one rig
+    lanes_kernel = staticmethod(afc_lanes)
 
     def __init__(self, gains: AfcAxisGains = None, u_limit: float = U_LIMIT, lanes: int = None):
         self.gains = gains or AfcAxisGains()
@@ -309,11 +313,11 @@ class AfcAxis(ControllerAxis):
         self._gains = self._pack[_P_GAINS:_P_TERMS]
         self._gains[:] = gains_table(self.gains, AFC_GAIN_COLUMNS, n)
         self._terms = self._pack[_P_TERMS:_P_U_LIMIT]
-        self._new_observer()
+        self._new_estimator()
         self.u_limit = u_limit
         self.adapting = True
 
-    def _new_observer(self) -> None:
+    def _new_estimator(self) -> None:
         pack = self._pack
         self.observer = AccelerationObserver(self.gains.observer_bandwidth, lanes=self.lanes,
                                              values=pack[_P_OBSERVED:_P_STARTED],
@@ -334,15 +338,6 @@ class AfcAxis(ControllerAxis):
     def eps_hat(self, value) -> None:
         self._eps_hat[:] = value
 
-    def set_gains(self, gains: AfcAxisGains) -> None:
-        """Change gains live; a new observer bandwidth restarts the observer."""
-        gains.validate()
-        new_observer = np.any(gains.observer_bandwidth != self.gains.observer_bandwidth)
-        self.gains = gains
-        self._gains[:] = gains_table(gains, AFC_GAIN_COLUMNS, self.lanes or 1)
-        if new_observer:
-            self._new_observer()
-
     def reset(self) -> None:
         """Zero the adaptive states Theta and eps_hat, as at t = 0; restart the observer."""
         self._theta[:] = 0.0
@@ -352,19 +347,6 @@ class AfcAxis(ControllerAxis):
     def estimator(self):
         """Return what estimates this axis' rate and acceleration (restarted after a gap)."""
         return self.observer
-
-    def advance(self, angle, ref, dt: float) -> None:
-        """Run (35)-(55) on the measured ``angle`` and reference (r, r', r''); floats or lanes."""
-        if self.lanes is None:
-            afc_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]), float(dt),
-                    self._pack)
-        else:
-            n = self.lanes
-            a, r0, r1, r2 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float),
-                                                                  (n,)))
-                             for v in (angle, ref[0], ref[1], ref[2]))
-            afc_lanes(a, r0, r1, r2, float(dt), self._pack)
-        self.terms_written()
 
 
 @dataclass

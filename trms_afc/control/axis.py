@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from trms_afc.base.jit import kernel
+from trms_afc.base.lanes import table as gains_table
 
 
 class ControllerAxis:
@@ -23,8 +24,10 @@ class ControllerAxis:
 
     A subclass sets ``lanes`` (None for one rig), ``Terms`` (the dataclass of its terms,
     ``saturated`` last), ``U_ROW`` and ``_terms`` (the table its kernels write the terms to,
-    one row per field of ``Terms``), and implements ``advance(angle, (r, r', r''), dt)``: a
-    sample with a non-finite input is not used (``inputs_ok``); the axis then holds its last
+    one row per field of ``Terms``), its kernels ``one_kernel`` (one rig) and
+    ``lanes_kernel``, its ``GAIN_COLUMNS`` and the ``ESTIMATOR_GAIN`` whose change restarts
+    its estimator (``_new_estimator``). In ``advance(angle, (r, r', r''), dt)`` a sample
+    with a non-finite input is not used (``inputs_ok``); the axis then holds its last
     command (0 V before the first good sample) and its states untouched, and counts it in
     ``rejected_inputs``. ``u`` and ``last`` read the table: the terms are made into a
     ``Terms`` only when asked for.
@@ -40,8 +43,15 @@ class ControllerAxis:
     Terms = None
     U_ROW = 0
     U_LIMIT_ROW = ADAPTING_ROW = REJECTED_ROW = 0
+    GAIN_COLUMNS = ()
+    ESTIMATOR_GAIN = ''
+    one_kernel = None
+    lanes_kernel = None
     _last = None
     _pack = None
+    _gains = None
+    gains = None
+    lanes = None
 
     @property
     def pack(self) -> np.ndarray:
@@ -75,9 +85,35 @@ class ControllerAxis:
     def rejected_inputs(self, value: int) -> None:
         self._pack[self.REJECTED_ROW] = float(value)
 
-    def advance(self, angle, ref, dt: float) -> None:
-        """One control step from the measured ``angle`` and reference (r, r', r'')."""
+    def _new_estimator(self) -> None:
         raise NotImplementedError
+
+    def set_gains(self, gains) -> None:
+        """
+        Change gains live (validated first); the adaptive / integral states are kept.
+
+        A new estimator bandwidth (``ESTIMATOR_GAIN``) restarts the estimator.
+        """
+        gains.validate()
+        restart = np.any(getattr(gains, self.ESTIMATOR_GAIN)
+                         != getattr(self.gains, self.ESTIMATOR_GAIN))
+        self.gains = gains
+        self._gains[:] = gains_table(gains, self.GAIN_COLUMNS, self.lanes or 1)
+        if restart:
+            self._new_estimator()
+
+    def advance(self, angle, ref, dt: float) -> None:
+        """Take one control step on the measured ``angle`` and (r, r', r''); floats or lanes."""
+        if self.lanes is None:
+            self.one_kernel(float(angle), float(ref[0]), float(ref[1]), float(ref[2]),
+                            float(dt), self._pack)
+        else:
+            n = self.lanes
+            a, r0, r1, r2 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float),
+                                                                  (n,)))
+                             for v in (angle, ref[0], ref[1], ref[2]))
+            self.lanes_kernel(a, r0, r1, r2, float(dt), self._pack)
+        self.terms_written()
 
     def step(self, angle, ref, dt: float):
         """Advance by one control step, then return the terms of it (``last``)."""

@@ -159,6 +159,12 @@ class PidAxis(ControllerAxis):
     U_LIMIT_ROW = _P_U_LIMIT
     ADAPTING_ROW = _P_ADAPTING
     REJECTED_ROW = _P_REJECTED
+    GAIN_COLUMNS = PID_GAIN_COLUMNS
+    # A new cutoff restarts the derivative filter; the integral is kept on a gain change
+    # (bumpless only if ki is unchanged).
+    ESTIMATOR_GAIN = 'derivative_cutoff_hz'
+    one_kernel = staticmethod(pid_one)
+    lanes_kernel = staticmethod(pid_lanes)
 
     def __init__(self, gains: PidAxisGains = None, u_limit: float = U_LIMIT, lanes: int = None):
         self.gains = gains or PidAxisGains()
@@ -166,7 +172,7 @@ class PidAxis(ControllerAxis):
         self.lanes = lane_count(lanes)
         n = self.lanes or 1
         self._pack = np.zeros((PACK_ROWS, n))
-        self._new_rate()
+        self._new_estimator()
         self._integral = self._pack[_P_INTEGRAL]
         self._gains = self._pack[_P_GAINS:_P_TERMS]
         self._gains[:] = gains_table(self.gains, PID_GAIN_COLUMNS, n)
@@ -174,7 +180,7 @@ class PidAxis(ControllerAxis):
         self.u_limit = u_limit
         self.adapting = True
 
-    def _new_rate(self) -> None:
+    def _new_estimator(self) -> None:
         pack = self._pack
         self.rate = RateEstimator(self.gains.derivative_cutoff_hz, lanes=self.lanes,
                                   values=pack[_P_HISTORY:_P_TIME_CONSTANT],
@@ -189,15 +195,6 @@ class PidAxis(ControllerAxis):
     def integral(self, value) -> None:
         self._integral[:] = value
 
-    def set_gains(self, gains: PidAxisGains) -> None:
-        """Change gains live; the integral is kept (bumpless only if ki is unchanged)."""
-        gains.validate()
-        new_rate = np.any(gains.derivative_cutoff_hz != self.gains.derivative_cutoff_hz)
-        self.gains = gains
-        self._gains[:] = gains_table(gains, PID_GAIN_COLUMNS, self.lanes or 1)
-        if new_rate:
-            self._new_rate()
-
     def reset(self) -> None:
         """Zero the integral and the derivative filter."""
         self._integral[:] = 0.0
@@ -206,19 +203,6 @@ class PidAxis(ControllerAxis):
     def estimator(self):
         """Return what estimates this axis' rate (restarted after a gap)."""
         return self.rate
-
-    def advance(self, angle, ref, dt: float) -> None:
-        """One PID step on the measured ``angle`` and reference (r, r', r''); floats or lanes."""
-        if self.lanes is None:
-            pid_one(float(angle), float(ref[0]), float(ref[1]), float(ref[2]), float(dt),
-                    self._pack)
-        else:
-            n = self.lanes
-            a, r0, r1, r2 = (np.ascontiguousarray(np.broadcast_to(np.asarray(v, dtype=float),
-                                                                  (n,)))
-                             for v in (angle, ref[0], ref[1], ref[2]))
-            pid_lanes(a, r0, r1, r2, float(dt), self._pack)
-        self.terms_written()
 
 
 @dataclass
