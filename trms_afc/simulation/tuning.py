@@ -145,8 +145,9 @@ def recorded_gains(path) -> Dict[str, object]:
         if unknown:
             raise ValueError(f'{path}: {kind}: unknown axis {", ".join(unknown)}')
         try:
-            gains = type(base)(**{axis: replace(getattr(base, axis), **axes.get(axis, {}))
-                                  for axis in AXES})
+            gains = vector_to_gains(kind, base, {f'{axis}.{name}': value
+                                                 for axis, named in axes.items()
+                                                 for name, value in named.items()})
             for axis in AXES:
                 getattr(gains, axis).validate(axis)
         except (TypeError, ValueError) as err:
@@ -307,10 +308,11 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     Run the procedure of the module docstring for ``kind``; return the record.
 
     ``plant``: a plant file (``trms_identify``) to tune on instead of the paper preset.
-    ``start_from``: 'shipped' (the first population around the shipped gains) or 'uniform'
-    (a Latin hypercube over the whole box: a global search, which does not know the shipped
-    gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``). ``base``:
-    the gains to start from and to keep the untuned entries of (default: the shipped ones).
+    ``start_from``: 'shipped' (the first population around the start gains, ``base``) or
+    'uniform' (a Latin hypercube over the whole box: a global search, which does not know
+    the start gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``).
+    ``base``: the gains to start from and to keep the untuned entries of (default: the
+    shipped ones).
     """
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
@@ -378,8 +380,8 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default='tuning.json',
                         help='the record, gains included (trms_bringup --gains flies them)')
     parser.add_argument('--start-from', choices=STARTS, default='shipped',
-                        help='first population around the shipped gains (default) or '
-                             'uniform over the whole search box')
+                        help='first population around the start gains (default: the '
+                             'shipped ones, or --start-gains) or uniform over the whole box')
     parser.add_argument('--start-gains', default=None, metavar='JSON',
                         help='start from the gains of a trms_tune record instead of the '
                              'shipped ones (e.g. docs/tuning_round4.json)')
