@@ -1,6 +1,7 @@
 """Check the Monte Carlo draws, its summary and the ``--monte-carlo`` path of trms_experiments."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -71,11 +72,16 @@ def test_summary_compares_the_same_variants():
 
 
 def test_recovery_spread_keeps_never_as_inf_and_counts_the_goal():
-    stats = monte_carlo.recovery_stats(np.array([1.0, 4.0, 6.0, np.inf, np.nan]))
+    stats = monte_carlo.recovery_stats(np.array([1.0, 4.0, 6.0, np.inf, np.nan]),
+                                       np.array([0.0, 1.0, 3.0, 4.0, 5.0]))
     assert stats['median'] == 6.0
     assert stats['p95'] == float('inf')
     assert stats['within_goal'] == pytest.approx(2 / 5)
     assert stats['never'] == 2      # NaN counts as never, not as a hole
+    assert stats['at_limit_median_back'] == pytest.approx(0.5)   # of 1.0 s and 4.0 s
+    assert stats['at_limit_median_late'] == pytest.approx(4.0)   # of 6.0 s, inf and NaN
+    every = monte_carlo.recovery_stats(np.array([1.0, 2.0]), np.array([0.0, 0.5]))
+    assert math.isnan(every['at_limit_median_late'])             # no late variant
 
 
 def test_an_overload_monte_carlo_reports_each_controllers_recovery():
@@ -90,8 +96,9 @@ def test_an_overload_monte_carlo_reports_each_controllers_recovery():
     results = {kind: monte_carlo.run_batch(sc, kind, variants, end) for kind in ('afc', 'pid')}
     entry = monte_carlo.summarise(sc, variants, 0.2, results)
     for kind in ('afc', 'pid'):
-        values = results[kind].metrics['recovery_s']
-        assert entry[kind]['recovery'] == monte_carlo.recovery_stats(values)
+        m = results[kind].metrics
+        assert entry[kind]['recovery'] == monte_carlo.recovery_stats(m['recovery_s'],
+                                                                     m['at_limit_s'])
     assert 'Recovery after the overload' in monte_carlo.markdown([entry])
     plain = monte_carlo.summarise(sc, variants, 0.2, {
         kind: monte_carlo.run_batch(sc, kind, variants) for kind in ('afc', 'pid')})

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from trms_afc.control.reference import ReferenceSpec
+from trms_afc.simulation.closed_loop import at_limit
 from trms_afc.simulation.closed_loop import fold_recovery
 from trms_afc.simulation.closed_loop import metrics
 from trms_afc.simulation.closed_loop import RecoveryWatch
@@ -258,6 +259,25 @@ def test_recovery_folded_in_stretches_is_the_definition_on_the_whole_run():
     assert math.isinf(state['back'][4]) and state['back'][5] == pytest.approx(0.0)
 
 
+def test_at_limit_is_a_motor_at_its_limit_pushing_toward_a_reference_it_is_away_from():
+    zeros = np.zeros(7)
+    series = {
+        # pitch 0.1 under its reference, the main motor: at +2.5 (pushing up: counts), at
+        # -2.5 (braking), at 2.4 (not at the limit); then inside the tolerance at +2.5;
+        # the other way round (above it, -2.5: counts); yaw away, tail at +2.5: counts
+        'raw_pitch': np.array([0.3, 0.3, 0.3, 0.3, 0.0, 0.0, 0.0]),
+        'pitch': np.array([0.2, 0.2, 0.2, 0.28, 0.1, 0.0, 0.0]),
+        'u_main': np.array([2.5, -2.5, 2.4, 2.5, -2.5, 0.0, 0.0]),
+        'raw_yaw': np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.5]),
+        'yaw': zeros, 'u_tail': np.array([0.0, 0.0, 0.0, 0.0, 0.0, 2.5, -2.5]),
+    }
+    expected = [True, False, False, False, True, True, False]
+    assert at_limit(series, 2.5, 0.05).tolist() == expected
+    assert not at_limit(series, 3.0, 0.05).any()      # a higher limit: none is at it
+    lanes = {k: np.stack([v, v], axis=1) for k, v in series.items()}
+    assert at_limit(lanes, 2.5, 0.05).shape == (7, 2)
+
+
 def test_batch_lanes_report_the_recovery_of_their_single_run(monkeypatch):
     from trms_afc.simulation import closed_loop
     from trms_afc.simulation import experiments
@@ -267,8 +287,14 @@ def test_batch_lanes_report_the_recovery_of_their_single_run(monkeypatch):
     batch = simulate_batch(sc, 'afc', seeds, recovery_since=4.3)
     for i, seed in enumerate(seeds):
         one = simulate(replace(sc, seed=seed), 'afc', recovery_since=4.3)
-        for name in ('recovery_s', 'first_return_s'):
+        for name in ('recovery_s', 'first_return_s', 'at_limit_s'):
             assert batch.metrics[name][i] == pytest.approx(one.metrics[name]), name
+        # folded in chunks of 97 samples: what the whole logged series says
+        t = one.series['t']
+        watched = (t >= 4.3) & (t < 4.3 + 5.0)
+        count = np.count_nonzero(at_limit(one.series, sc.u_limit, 0.05) & watched)
+        assert one.metrics['at_limit_s'] == pytest.approx(count * sc.control_period)
+        assert one.metrics['at_limit_s'] > 0.0    # the jerk leaves it no authority a while
         # on the fly and on the logged series: the same answer
         assert one.metrics['recovery_s'] == pytest.approx(
             experiments.recovery_time(one.series, 4.3))

@@ -122,6 +122,7 @@ class RecoveryWatch:
     since: float               # [s] the end of the overload
     window: int                # log samples the errors must stay inside
     tolerance: float = RECOVERY_TOLERANCE
+    goal: float = RECOVERY_GOAL   # [s] from ``since``: the stretch ``at_limit`` looks at
 
     @classmethod
     def after(cls, since: float, dt: float, hold: float = RECOVERY_HOLD,
@@ -134,6 +135,22 @@ def within(series: Dict[str, np.ndarray], tolerance: float) -> np.ndarray:
     """Return, per sample (and lane), whether both raw-reference errors are inside."""
     return np.maximum(np.abs(series['raw_pitch'] - series['pitch']),
                       np.abs(series['raw_yaw'] - series['yaw'])) <= tolerance
+
+
+def at_limit(series: Dict[str, np.ndarray], u_limit: float, tolerance: float) -> np.ndarray:
+    """
+    Return, per sample (and lane), whether a motor had no authority left on its axis.
+
+    That is: the main motor (pitch) or the tail (yaw) at its voltage limit, pushing toward
+    the raw reference of its axis while that axis is more than ``tolerance`` away from it.
+    Positive volts raise pitch and yaw (eqs (1), (4)).
+    """
+    out = np.zeros(series['u_main'].shape, dtype=bool)
+    for angle, raw, u in (('pitch', 'raw_pitch', 'u_main'), ('yaw', 'raw_yaw', 'u_tail')):
+        e = series[raw] - series[angle]
+        v = series[u]
+        out |= (np.abs(e) > tolerance) & (v * e > 0.0) & (np.abs(v) >= u_limit - 1e-9)
+    return out
 
 
 def fold_recovery(state: Optional[dict], t: np.ndarray, inside: np.ndarray,
@@ -214,11 +231,17 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
         part['recovery'] = fold_recovery(None if sums is None else sums['recovery'],
                                          series['t'], within(series, recovery.tolerance),
                                          recovery)
+        t = series['t']
+        t = t[:, 0] if t.ndim > 1 else t
+        watched = (t >= recovery.since) & (t < recovery.since + recovery.goal)
+        shape = (-1,) + (1,) * (u1.ndim - 1)
+        part['at_limit'] = np.count_nonzero(
+            at_limit(series, u_limit, recovery.tolerance) & watched.reshape(shape), axis=0)
     if sums is None:
         return part
     out = dict(part)
     for key in ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'raw', 'energy', 'var1',
-                'var2', 'sat1', 'sat2'):
+                'var2', 'sat1', 'sat2') + (('at_limit',) if recovery is not None else ()):
         out[key] = sums[key] + part[key]
     for key in ('max_e1', 'max_e2', 'max_euclid', 'max_raw', 'max_u'):
         out[key] = np.maximum(sums[key], part[key])
@@ -260,6 +283,8 @@ def finish(sums: dict, dt: float) -> Dict[str, float]:
         # After an overload: until back for the hold, and until first inside [s].
         out['recovery_s'] = sums['recovery']['back']
         out['first_return_s'] = sums['recovery']['first']
+        # Of the first RECOVERY_GOAL s after it, how long a motor had nothing left (at_limit).
+        out['at_limit_s'] = sums['at_limit'] * dt
     out = {k: _value(np.asarray(v, dtype=float)) for k, v in out.items()}
     out['finite'] = _value(np.asarray(sums['finite'], dtype=bool))
     return out

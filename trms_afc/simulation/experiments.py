@@ -26,13 +26,17 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
                            (fraction of time at the limit), "max_abs_u" [V], "finite",
                            "recovery_s" (overload scenarios; null: never back),
                            "first_return_s" (the same without the hold: the first
-                           time both errors are inside)}}],
+                           time both errors are inside), "at_limit_s" (of the first 5 s
+                           after the overload, how long a motor was at its limit pushing
+                           toward the reference: ``closed_loop.at_limit``)}}],
      "table3": [{"scenario", "afc_rmse_raw", "pid_rmse_raw", "ratio_raw", "afc_rmse",
                  "pid_rmse", "ratio", "paper_afc", "paper_pid"}],
      "monte_carlo": [{"scenario", "variants", "spread",
                       "afc": {"median", "p5", "p95", "max", "max_error_raw", "max_abs_u",
                               "diverged", "recovery" (overload scenarios: {"median",
-                              "p95" [s, null: never], "within_goal", "never"})},
+                              "p95" [s, null: never], "within_goal", "never",
+                              "at_limit_median_back", "at_limit_median_late" [s, null:
+                              no such variant]})},
                       "pid": {...}, "ratio": {"median", "p5", "p95", "max"},
                       "afc_better_fraction", "worst": {"seed", "scale", "afc", "pid"}}]}
                       (all on rmse_raw but "recovery"; ``monte_carlo``)
@@ -278,17 +282,20 @@ def markdown(results, monte_carlo_entries=()) -> str:
                          f'{"yes" if row["ratio_raw"] <= TARGET_RATIO else "NO"} | '
                          f'{row["ratio"]:.2f} | {paper} |')
     recoveries = [(r.scenario, r.controller, r.metrics['recovery_s'],
-                   r.metrics['first_return_s']) for r, _ in results
+                   r.metrics['first_return_s'], r.metrics['at_limit_s']) for r, _ in results
                   if 'recovery_s' in r.metrics and not r.ideal_sensing]
     if recoveries:
         lines += ['', f'Recovery after an overload: seconds until both raw errors stay '
                   f'within {RECOVERY_TOLERANCE} rad for {RECOVERY_HOLD:g} s (first back: '
-                  f'until they are first inside it; goal: back within {RECOVERY_GOAL:g} s):',
-                  '', '| scenario | controller | recovery [s] | goal met | first back [s] |',
-                  '|---|---|---|---|---|']
+                  f'until they are first inside it; goal: back within {RECOVERY_GOAL:g} s; '
+                  f'at limit: seconds of the first {RECOVERY_GOAL:g} s in which a motor was at '
+                  'its voltage limit pushing toward the reference, with no authority left):',
+                  '', '| scenario | controller | recovery [s] | goal met | first back [s] | '
+                  'at limit [s] |', '|---|---|---|---|---|---|']
         lines += [f'| {name} | {kind.upper()} | {value:.2f} | '
-                  f'{"yes" if value <= RECOVERY_GOAL else "NO"} | {first:.2f} |'
-                  for name, kind, value, first in recoveries]
+                  f'{"yes" if value <= RECOVERY_GOAL else "NO"} | {first:.2f} | '
+                  f'{limited:.2f} |'
+                  for name, kind, value, first, limited in recoveries]
     if monte_carlo_entries:
         lines += ['', 'Monte Carlo (RMSE against the raw reference [rad]; wind/noise seeds and '
                   'plant parameters drawn per variant, the same for both controllers):', '',

@@ -104,21 +104,30 @@ def summarise(sc: Scenario, variants: Variants, spread: float,
             max_abs_u=float(np.max(m['max_abs_u'])),
             diverged=int(np.count_nonzero(diverged(m, sc.u_limit))))
         if 'recovery_s' in m:
-            entry[kind]['recovery'] = recovery_stats(m['recovery_s'])
+            entry[kind]['recovery'] = recovery_stats(m['recovery_s'], m['at_limit_s'])
     return entry
 
 
-def recovery_stats(recovery_s) -> Dict[str, float]:
+def recovery_stats(recovery_s, at_limit_s) -> Dict[str, float]:
     """
     Return the spread of the variants' recovery times [s] after an overload (inf: never).
 
     Quantiles are taken as sample values (``inverted_cdf``), so a p95 of never stays inf.
+    ``at_limit_s`` (the metric of each variant) tells why a variant is late: the median of
+    it over the variants back within the goal and over those that are not (NaN if none).
     """
     values = _finite_or_inf(recovery_s)
+    limited = np.atleast_1d(np.asarray(at_limit_s, dtype=float))
+    late = values > RECOVERY_GOAL
+
+    def median(mask):
+        return float(np.median(limited[mask])) if np.any(mask) else math.nan
+
     return {'median': float(np.quantile(values, 0.5, method='inverted_cdf')),
             'p95': float(np.quantile(values, 0.95, method='inverted_cdf')),
-            'within_goal': float(np.mean(values <= RECOVERY_GOAL)),
-            'never': int(np.count_nonzero(np.isinf(values)))}
+            'within_goal': float(np.mean(~late)),
+            'never': int(np.count_nonzero(np.isinf(values))),
+            'at_limit_median_back': median(~late), 'at_limit_median_late': median(late)}
 
 
 def plot(entry: dict, results: Dict[str, BatchResult], path) -> None:
@@ -153,6 +162,10 @@ def plot(entry: dict, results: Dict[str, BatchResult], path) -> None:
     plt.close(fig)
 
 
+def _seconds(value: float) -> str:
+    return '-' if math.isnan(value) else f'{value:.2f}'
+
+
 def markdown(entries: Sequence[dict]) -> str:
     """Render the Monte Carlo entries as a Markdown table."""
     lines = ['| scenario | variants | AFC median / p95 | PID median / p95 | ratio median | '
@@ -170,13 +183,20 @@ def markdown(entries: Sequence[dict]) -> str:
                   f'errors stay within {RECOVERY_TOLERANCE} rad for {RECOVERY_HOLD:g} s '
                   f'(goal: within {RECOVERY_GOAL:g} s):', '',
                   '| scenario | variants | AFC median / p95 [s] | AFC within goal | AFC never | '
-                  'PID median / p95 [s] | PID within goal | PID never |',
-                  '|---|---|---|---|---|---|---|---|']
+                  'AFC at limit, back / late [s] | PID median / p95 [s] | PID within goal | '
+                  'PID never | PID at limit, back / late [s] |',
+                  '|---|---|---|---|---|---|---|---|---|---|']
         for e in recovering:
             cells = []
             for kind in ('afc', 'pid'):
                 r = e[kind]['recovery']
                 cells.append(f'{r["median"]:.2f} / {r["p95"]:.2f} | {r["within_goal"]:.0%} | '
-                             f'{r["never"]}')
+                             f'{r["never"]} | {_seconds(r["at_limit_median_back"])} / '
+                             f'{_seconds(r["at_limit_median_late"])}')
             lines.append(f'| {e["scenario"]} | {e["variants"]} | {cells[0]} | {cells[1]} |')
+        lines += ['', f'At limit: median seconds, of the first {RECOVERY_GOAL:g} s after the '
+                  'overload, in which a motor was at its voltage limit pushing toward a raw '
+                  f'reference its axis was more than {RECOVERY_TOLERANCE} rad away from (no '
+                  'authority left), over the variants back within the goal and over the late '
+                  'ones.']
     return '\n'.join(lines) + '\n'
