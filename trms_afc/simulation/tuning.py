@@ -41,6 +41,7 @@ from trms_afc.physics import plant_file
 from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import WindChange
 from trms_afc.physics.wind import WindParams
+from trms_afc.simulation import linear
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
 from trms_afc.simulation.closed_loop import simulate_batch
@@ -391,6 +392,10 @@ def main(argv=None) -> int:
                         help='tune nothing: check the shipped gains and those of these '
                              'records on the held-out scenarios, over '
                              f'{len(VALIDATION_SEEDS)} seeds each')
+    parser.add_argument('--damping', nargs='?', const='', default=None, metavar='JSON',
+                        help='tune nothing: how damped can a PID make the pitch loop '
+                             '(linear analysis, trms_afc.simulation.linear); with JSON, '
+                             'also write the most damped PID there as a record')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -402,6 +407,17 @@ def main(argv=None) -> int:
             plant_file.read(args.plant)
         except plant_file.PlantFileError as err:
             parser.error(str(err))
+    if args.damping is not None:
+        report = linear.damping_report(pid.default_gains(), SPACE['pid'], args.plant,
+                                       seed=args.seed)
+        print(linear.damping_markdown(report), end='')
+        if args.damping:
+            row = report['rows']['most_damped_pid']
+            with open(args.damping, 'w') as f:
+                json.dump({'pid': {'gains': {'pitch': row['gains']}, 'damping': report}},
+                          f, indent=2)
+            print(f'wrote {args.damping} (trms_experiments --gains flies it)')
+        return 0
     if args.validate is not None:
         try:
             rows = validate_records(args.validate)

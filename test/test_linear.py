@@ -1,0 +1,102 @@
+"""Check the linear pitch-loop analysis against the plant's own equations and simulation."""
+
+from dataclasses import replace
+import math
+
+import numpy as np
+import pytest
+
+from trms_afc.control import pid
+from trms_afc.physics.plant import derivatives
+from trms_afc.physics.plant import hover_voltage
+from trms_afc.physics.plant import PRESETS
+from trms_afc.simulation import linear
+from trms_afc.simulation.tuning import SPACE
+
+PAPER = PRESETS['paper']
+ZERO = pid.PidAxisGains(kp=0.0, ki=0.0, kd=0.0)
+
+
+@pytest.mark.parametrize('psi0', [0.0, 0.2, 0.4])
+def test_the_plant_rows_are_the_jacobian_of_the_plant_equations(psi0):
+    u0 = hover_voltage(psi0, PAPER)
+    x0 = np.array([psi0, 0.0, 0.0, 0.0, PAPER.k1 * u0 / PAPER.T10, 0.0, 0.0])
+    # pitch, pitch rate, tau1 of the plant's state; and the main voltage
+    columns = {0: 0, 1: 1, 2: 4}
+    a = linear.closed_loop_matrix(ZERO, psi0, PAPER)
+    h = 1e-6
+
+    def rhs(x, u):
+        d = derivatives(0.0, x, (u, 0.0), (0.0, 0.0), PAPER)
+        return np.array([d[0], d[1], d[4]])
+
+    assert np.allclose(rhs(x0, u0), 0.0, atol=1e-12)      # a balance: hover holds psi0
+    for ours, theirs in columns.items():
+        step = np.zeros(7)
+        step[theirs] = h
+        jacobian = (rhs(x0 + step, u0) - rhs(x0 - step, u0)) / (2.0 * h)
+        assert a[:3, ours] == pytest.approx(jacobian, rel=1e-6, abs=1e-9), ours
+    by_u = (rhs(x0, u0 + h) - rhs(x0, u0 - h)) / (2.0 * h)
+    # u reaches tau1 through the Pade state w: applied = -u + 2 w
+    assert 0.5 * a[2, 6] == pytest.approx(by_u[2], rel=1e-6)
+
+
+def test_without_gains_the_loop_has_the_beam_pendulum_and_the_motor_lag():
+    a = linear.closed_loop_matrix(ZERO, 0.0, PAPER)
+    values = np.linalg.eigvals(a)
+    pendulum = [v for v in values if v.imag > 0.0]
+    assert len(pendulum) == 1
+    assert abs(pendulum[0]) == pytest.approx(math.sqrt(PAPER.Mg / PAPER.I1), rel=1e-9)
+    assert np.any(np.isclose(values, -PAPER.T10 / PAPER.T11))
+
+
+def test_least_damped_counts_an_unstable_mode_and_skips_what_the_sampling_cannot_hold():
+    delay = linear.LoopDelay(control_period=2e-3)
+    fast = math.pi / 2e-3 * 3.0
+    a = np.diag([-1.0, -fast])
+    a[0, 1] = 0.0
+    assert linear.least_damped(a, delay) == (1.0, 0.0)
+    wobble = np.array([[0.1, 2.0], [-2.0, 0.1]])            # growing at 2 rad/s
+    zeta, freq = linear.least_damped(wobble, delay)
+    assert zeta < 0.0 and freq == pytest.approx(2.0 / (2.0 * math.pi))
+
+
+def test_the_shipped_pid_oscillates_where_the_linear_loop_says_and_a_damped_one_settles():
+    """The linear model's least damped mode is the one the nonlinear rig shows in calm air."""
+    shipped = pid.default_gains()
+    psi0 = 0.4
+    found = linear.damping(shipped.pitch, PAPER, points=(psi0,))
+    damped = pid.PidAxisGains(kp=0.1, ki=11.75, kd=4.55, derivative_cutoff_hz=50.0)
+    assert linear.damping(damped, PAPER)['zeta'] > 0.05
+    shipped_calm = linear.calm_swing(shipped, pitch=psi0)
+    damped_calm = linear.calm_swing(replace(shipped, pitch=damped), pitch=psi0)
+    assert shipped_calm['peak_hz'] == pytest.approx(found['frequency_hz'], rel=0.15)
+    assert found['zeta'] < 0.0
+    assert shipped_calm['decay'] > 0.7 and shipped_calm['swing_rad'] > 0.01   # a limit cycle
+    assert damped_calm['decay'] < 0.5                                        # dies out
+
+
+def test_no_pid_in_the_tuning_box_damps_the_beam_as_an_acceleration_term_does():
+    box = dict(SPACE['pid'])
+    gains, zeta = linear.most_damped(box, PAPER, maxiter=60)
+    for name, (lo, hi) in box.items():
+        assert lo * (1 - 1e-9) <= gains[name] <= hi * (1 + 1e-9)
+    assert zeta == pytest.approx(linear.damping(pid.PidAxisGains(**gains), PAPER)['zeta'])
+    assert zeta > linear.damping(pid.default_gains().pitch, PAPER)['zeta']
+    assert zeta < 0.2
+    with_acceleration, zeta_dd = linear.most_damped(dict(box, kdd=(0.01, 200.0)), PAPER,
+                                                    maxiter=60)
+    assert zeta_dd > 2.0 * zeta and 'kdd' in with_acceleration
+
+
+def test_trms_tune_damping_prints_the_table_and_writes_a_record_experiments_can_fly(
+        tmp_path, capsys):
+    from trms_afc.simulation import tuning
+    from trms_afc.simulation.records import read_record
+    out = tmp_path / 'damped.json'
+    assert tuning.main(['--damping', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert '| shipped |' in text and '| most damped pid |' in text
+    gains = read_record(out)['pid']['pitch']
+    assert set(gains) == set(SPACE['pid'])
+    assert tuning.recorded_gains(str(out))['pid'].pitch == pid.PidAxisGains(**gains)

@@ -1,0 +1,217 @@
+"""
+Linear analysis of the pitch loop: how much damping a PID can give the TRMS beam.
+
+The pitch axis of eqs (1) and (6), linearised at rest at a pitch operating point psi0 held by
+its hover voltage (no wind, the yaw axis at rest, so the gyroscopic and centrifugal terms of
+(1), products with the yaw rate, drop out)::
+
+    I1 psi'' = dM1/dtau1 tau1 - Mg cos(psi0) psi - B1psi psi'     dM1/dtau1 = 2 a1 |tau0| + b1
+    T11 tau1' = k1 u - T10 tau1                                  tau0 = k1 u0 / T10
+
+The controller is the kernel's PID (``control.pid``): u = kp e + ki int(e) + kd (r' - v),
+v the rate estimate, a first-order low pass (the derivative cutoff) of the angle's rate;
+optionally with an acceleration term -kdd a (a the same low pass of psi''), the e'' that
+the AFC's s has and a PID has not. The sample, the hold and the command delay, (command_delay
++ 1/2) control periods, enter as a first-order Pade approximation. With r = 0 the closed loop
+is linear: its least damping ratio over the operating points says how oscillatory a
+controller of these gains is near hover, whatever excites it (the turbulence does).
+"""
+
+from dataclasses import dataclass
+from dataclasses import replace
+import math
+from typing import Dict
+from typing import Sequence
+from typing import Tuple
+
+import numpy as np
+
+from trms_afc.control.pid import PidAxisGains
+from trms_afc.control.pid import PidGains
+from trms_afc.control.reference import ReferenceSpec
+from trms_afc.physics import plant_file
+from trms_afc.physics.plant import hover_voltage
+from trms_afc.physics.plant import PlantParams
+from trms_afc.physics.plant import PRESETS
+from trms_afc.physics.wind import Jerk
+from trms_afc.simulation.closed_loop import Scenario
+from trms_afc.simulation.closed_loop import simulate
+
+OPERATING_POINTS = (0.0, 0.2, 0.4)   # [rad] pitch, inside the Test 1-4 references
+# States of the closed loop: pitch, its rate, tau1, the integral of e, the rate and
+# acceleration estimates, the Pade state of the delay.
+N_STATES = 7
+
+
+@dataclass(frozen=True)
+class LoopDelay:
+    """What delays a command on the rig: the sample and hold and the command delay."""
+
+    control_period: float = 2e-3    # [s]
+    command_delay: int = 1          # control periods
+
+    @property
+    def seconds(self) -> float:
+        """Return the total delay [s]: the hold's half period plus the queued periods."""
+        return self.control_period * (self.command_delay + 0.5)
+
+
+def closed_loop_matrix(gains: PidAxisGains, psi0: float, p: PlantParams,
+                       delay: LoopDelay = LoopDelay(), kdd: float = 0.0) -> np.ndarray:
+    """Return A (7 x 7) of x' = A x: the pitch loop under ``gains`` linearised at ``psi0``."""
+    tau0 = p.k1 * hover_voltage(psi0, p) / p.T10
+    dm = 2.0 * p.a1 * abs(tau0) + p.b1
+    stiffness = p.Mg * math.cos(psi0)
+    tf = 1.0 / (2.0 * math.pi * gains.derivative_cutoff_hz)
+    d = delay.seconds
+
+    def rhs(x):
+        psi, rate, tau, integral, v, a, w = x
+        acc = (dm * tau - stiffness * psi - p.B1psi * rate) / p.I1
+        u = -gains.kp * psi + gains.ki * integral - gains.kd * v - kdd * a
+        # Pade (1 - s d/2) / (1 + s d/2) = -1 + 2 / (1 + s d/2)
+        applied = -u + 2.0 * w
+        return np.array([rate, acc, (p.k1 * applied - p.T10 * tau) / p.T11, -psi,
+                         (rate - v) / tf, (acc - a) / tf, 2.0 * (u - w) / d])
+
+    return np.column_stack([rhs(column) for column in np.eye(N_STATES)])
+
+
+def least_damped(a: np.ndarray, delay: LoopDelay) -> Tuple[float, float]:
+    """
+    Return (damping ratio, frequency [Hz]) of the least damped eigenvalue of ``a``.
+
+    Only modes below the control rate's Nyquist frequency count: faster ones are artefacts of
+    the continuous model (an unstable one still counts, as a ratio < 0).
+    """
+    nyquist = math.pi / delay.control_period
+    worst = (math.inf, 0.0)
+    for value in np.linalg.eigvals(a):
+        size = abs(value)
+        if size == 0.0 or (size > nyquist and value.real < 0.0):
+            continue
+        zeta = -value.real / size
+        if zeta < worst[0]:
+            worst = (float(zeta), float(abs(value.imag)) / (2.0 * math.pi))
+    return worst
+
+
+def damping(gains: PidAxisGains, p: PlantParams, delay: LoopDelay = LoopDelay(),
+            kdd: float = 0.0, points: Sequence[float] = OPERATING_POINTS) -> Dict[str, float]:
+    """Return the least damping ratio over ``points`` and where: zeta, frequency_hz, pitch."""
+    out = {'zeta': math.inf, 'frequency_hz': 0.0, 'pitch': 0.0}
+    for psi0 in points:
+        zeta, freq = least_damped(closed_loop_matrix(gains, psi0, p, delay, kdd), delay)
+        if zeta < out['zeta']:
+            out = {'zeta': zeta, 'frequency_hz': freq, 'pitch': float(psi0)}
+    return out
+
+
+def most_damped(box: Dict[str, Tuple[float, float]], p: PlantParams,
+                delay: LoopDelay = LoopDelay(), seed: int = 0, maxiter: int = 200,
+                points: Sequence[float] = OPERATING_POINTS) -> Tuple[Dict[str, float], float]:
+    """
+    Search ``box`` ({gain: (low, high)}, log scale) for the gains of the most damped loop.
+
+    The gains are those of ``PidAxisGains`` plus, if the box has it, ``kdd``. Returns
+    ({gain: value}, least damping ratio over ``points``), by scipy's differential evolution
+    with ``seed`` (deterministic).
+    """
+    from scipy.optimize import differential_evolution
+    names = list(box)
+    bounds = [(math.log(lo), math.log(hi)) for lo, hi in box.values()]
+
+    def gains_of(x):
+        values = dict(zip(names, np.exp(x)))
+        kdd = values.pop('kdd', 0.0)
+        return PidAxisGains(**values), kdd
+
+    def cost(x):
+        gains, kdd = gains_of(x)
+        return -damping(gains, p, delay, kdd, points)['zeta']
+
+    result = differential_evolution(cost, bounds, seed=seed, maxiter=maxiter, tol=1e-8,
+                                    polish=False)
+    return dict(zip(names, (float(v) for v in np.exp(result.x)))), float(-result.fun)
+
+
+CALM_PITCH = 0.4          # [rad] the calm-air hold of ``calm_swing``
+CALM_DURATION = 40.0      # [s]
+ACCELERATION_BOX = (0.01, 200.0)   # [V s^2/rad] of kdd in ``damping_report``
+
+
+def calm_swing(gains: PidGains, plant_path: str = '', pitch: float = CALM_PITCH,
+               duration: float = CALM_DURATION) -> Dict[str, float]:
+    """
+    Fly the PID in calm air, holding ``pitch``, kicked by a small jerk at 10 s.
+
+    Returns the pitch error's swing (largest distance from its mean) over the last quarter
+    of the run [rad], ``decay`` (that swing over the one of the quarter before: about 1 for a
+    limit cycle, well under 1 for a loop that settles) and the peak frequency [Hz] of the
+    error over the last half. Ideal sensing: nothing but the loop itself excites it.
+    """
+    sc = Scenario(name='calm_hold', duration=duration, plant_file=plant_path,
+                  pid_gains=gains, reference_yaw=ReferenceSpec('constant'),
+                  reference_pitch=ReferenceSpec('constant', 0.0, 20.0, pitch, 0.0),
+                  jerks=[Jerk(10.0, 0.02, 0.0, 0.2)])
+    series = simulate(sc, 'pid', ideal_sensing=True).series
+    t, e = series['t'], series['raw_pitch'] - series['pitch']
+
+    def swing(a, b):
+        part = e[(t >= a * duration) & (t < b * duration)]
+        return float(np.max(np.abs(part - np.mean(part))))
+
+    late = e[t >= 0.5 * duration]
+    spectrum = np.abs(np.fft.rfft(late - np.mean(late)))
+    peak = np.fft.rfftfreq(late.size, float(t[1] - t[0]))[int(np.argmax(spectrum[1:])) + 1]
+    return {'swing_rad': swing(0.75, 1.0), 'decay': swing(0.75, 1.0) / swing(0.5, 0.75),
+            'peak_hz': float(peak)}
+
+
+def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
+                   plant_path: str = '', seed: int = 0, maxiter: int = 200) -> dict:
+    """
+    How damped can a PID make the pitch loop: the shipped PID, the most damped in ``box``.
+
+    Also the most damped loop with an acceleration term (``kdd``, the e'' of the AFC's s)
+    over the same box and budget, and both PIDs flown in calm air (``calm_swing``).
+    """
+    p = plant_file.read(plant_path) if plant_path else PRESETS['paper']
+    best, zeta = most_damped(box, p, seed=seed, maxiter=maxiter)
+    best_dd, zeta_dd = most_damped(dict(box, kdd=ACCELERATION_BOX), p, seed=seed,
+                                   maxiter=maxiter)
+    damped = replace(shipped, pitch=PidAxisGains(**best))
+    rows = {'shipped': dict(gains=dict(shipped.pitch.__dict__),
+                            **damping(shipped.pitch, p),
+                            calm=calm_swing(shipped, plant_path)),
+            'most_damped_pid': dict(gains=best, **damping(damped.pitch, p),
+                                    calm=calm_swing(damped, plant_path)),
+            'most_damped_with_acceleration': dict(
+                gains=best_dd, **damping(PidAxisGains(**{k: v for k, v in best_dd.items()
+                                                         if k != 'kdd'}), p,
+                                         kdd=best_dd['kdd']))}
+    assert abs(rows['most_damped_pid']['zeta'] - zeta) < 1e-9
+    assert abs(rows['most_damped_with_acceleration']['zeta'] - zeta_dd) < 1e-9
+    return {'plant': plant_path or 'paper', 'operating_points': list(OPERATING_POINTS),
+            'delay_s': LoopDelay().seconds, 'rows': rows}
+
+
+def damping_markdown(report: dict) -> str:
+    """Render ``damping_report`` as a Markdown table."""
+    points = ', '.join(f'{v:g}' for v in report['operating_points'])
+    lines = [f'Pitch loop linearised at {points} rad ({report["plant"]} plant, '
+             f'{report["delay_s"] * 1e3:g} ms delay): least damping ratio and its mode; '
+             f'calm air at {CALM_PITCH:g} rad: swing of the error over the last 10 s and '
+             'its decay (about 1: a limit cycle).', '',
+             '| controller | kp | ki | kd | cutoff [Hz] | kdd | least damping | at [Hz] / '
+             '[rad] | calm swing [rad] | decay |', '|---|---|---|---|---|---|---|---|---|---|']
+    for name, row in report['rows'].items():
+        g = row['gains']
+        calm = row.get('calm')
+        calm_cells = (f'{calm["swing_rad"]:.4f} | {calm["decay"]:.2f}' if calm
+                      else 'not flown (no such kernel) | -')
+        lines.append(f'| {name.replace("_", " ")} | {g["kp"]:.3g} | {g["ki"]:.3g} | '
+                     f'{g["kd"]:.3g} | {g["derivative_cutoff_hz"]:.3g} | '
+                     f'{g.get("kdd", 0.0):.3g} | {row["zeta"]:.3f} | '
+                     f'{row["frequency_hz"]:.2f} / {row["pitch"]:g} | {calm_cells} |')
+    return '\n'.join(lines) + '\n'
