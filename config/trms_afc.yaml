@@ -120,15 +120,15 @@
         e_max: 0.944  # [0.01, 10]
     pid:
       pitch:
-        kp: 1.18  # [0, 500]
-        ki: 66.6  # [0, 500]
-        kd: 18.6  # [0, 500]
-        derivative_cutoff_hz: 5.98  # [0.1, 500]
+        kp: 0.676  # [0, 500]
+        ki: 23.9  # [0, 500]
+        kd: 10.2  # [0, 500]
+        derivative_cutoff_hz: 12.4  # [0.1, 500]
       yaw:
-        kp: 8.06  # [0, 500]
-        ki: 58.1  # [0, 500]
-        kd: 17.7  # [0, 500]
-        derivative_cutoff_hz: 2.28  # [0.1, 500]
+        kp: 15.0  # [0, 500]
+        ki: 62.7  # [0, 500]
+        kd: 14.5  # [0, 500]
+        derivative_cutoff_hz: 1.66  # [0.1, 500]
 /**/reference_generator:
   ros__parameters:
     rate_hz: 100.0  # [1, 2000]

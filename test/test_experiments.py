@@ -188,6 +188,39 @@ def test_trms_tune_can_start_from_a_uniform_draw_over_the_box(tmp_path):
         tuning.tune('pid', generations=1, start_from='random')
 
 
+def test_a_pid_whose_pitch_loop_is_too_little_damped_pays_for_it():
+    from trms_afc.physics.plant import PRESETS
+    from trms_afc.simulation import linear
+    names = tuning.keys('pid')
+    # round 5's PID (docs/tuning_round5_shipped.json): linearly unstable near hover
+    round5 = pid.PidAxisGains(kp=1.18, ki=66.6, kd=18.6, derivative_cutoff_hz=5.98)
+    cycling = tuning.gains_to_vector('pid', replace(pid.default_gains(), pitch=round5))
+    damped = dict(cycling, **{'pitch.kp': 0.1, 'pitch.ki': 11.75, 'pitch.kd': 4.55,
+                              'pitch.derivative_cutoff_hz': 50.0})
+    values = np.array([[cycling[k] for k in names], [damped[k] for k in names]])
+    paper = PRESETS['paper']
+    zeta = linear.damping(round5, paper)['zeta']
+    assert zeta < 0.0
+    paid = tuning.damping_penalty(values, names, 0.0, paper)
+    assert paid[0] == pytest.approx(1.0 - 10.0 * zeta) and paid[1] == 0.0
+    # more than any candidate that flies costs: a damped loop always wins
+    assert paid[0] > 1.0
+
+
+def test_trms_tune_min_damping_bounds_the_pid_it_finds(tmp_path, capsys):
+    out = tmp_path / 't.json'
+    assert tuning.main(['--controller', 'pid', '--generations', '1', '--duration', '0.5',
+                        '--workers', '1', '--min-damping', '0.07', '--out', str(out)]) == 0
+    record = json.loads(out.read_text())['pid']
+    assert record['min_damping'] == 0.07
+    assert record['pitch_damping']['zeta'] >= 0.07     # the shipped PID has 0.053
+    with pytest.raises(SystemExit):
+        tuning.main(['--controller', 'both', '--min-damping', '0.0'])
+    assert 'needs --controller pid' in capsys.readouterr().err
+    with pytest.raises(ValueError, match='PID only'):
+        tuning.tune('afc', generations=1, min_damping=0.0)
+
+
 def test_trms_tune_can_start_from_the_gains_of_a_record(tmp_path):
     start = tmp_path / 'start.json'
     start.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 3.0}, 'yaw': {'kd': 9.0}}}}))
@@ -387,6 +420,13 @@ def test_trms_tune_validate_ranks_the_shipped_and_recorded_gains(tmp_path, monke
              line.startswith('| AFC')]
     assert len(table) == 3     # shipped AFC and PID, the record's PID
     assert any(str(record) in line for line in table)
+    from trms_afc.physics.plant import PRESETS
+    from trms_afc.simulation import linear
+    kp_half = replace(pid.default_gains().pitch, kp=0.5)
+    zeta = linear.damping(kp_half, PRESETS['paper'])['zeta']
+    line = next(line for line in table if str(record) in line)
+    assert f'{zeta:.3f} at' in line                   # how damped its pitch loop is
+    assert next(line for line in table if line.startswith('| AFC')).endswith('| - | - |')
     record.write_text('{}')
     assert tuning.main(['--validate', str(record)]) == 0   # an empty record adds nothing
     record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': -1.0}}}}))

@@ -15,6 +15,9 @@ from trms_afc.simulation.tuning import SPACE
 
 PAPER = PRESETS['paper']
 ZERO = pid.PidAxisGains(kp=0.0, ki=0.0, kd=0.0)
+# The PID shipped before round 6 (docs/tuning_round5_shipped.json): the best held-out score,
+# and a limit cycle in calm air.
+ROUND5 = pid.PidAxisGains(kp=1.18, ki=66.6, kd=18.6, derivative_cutoff_hz=5.98)
 
 
 @pytest.mark.parametrize('psi0', [0.0, 0.2, 0.4])
@@ -61,19 +64,26 @@ def test_least_damped_counts_an_unstable_mode_and_skips_what_the_sampling_cannot
     assert zeta < 0.0 and freq == pytest.approx(2.0 / (2.0 * math.pi))
 
 
-def test_the_shipped_pid_oscillates_where_the_linear_loop_says_and_a_damped_one_settles():
+def test_round5s_pid_oscillates_where_the_linear_loop_says_and_a_damped_one_settles():
     """The linear model's least damped mode is the one the nonlinear rig shows in calm air."""
     shipped = pid.default_gains()
     psi0 = 0.4
-    found = linear.damping(shipped.pitch, PAPER, points=(psi0,))
+    found = linear.damping(ROUND5, PAPER, points=(psi0,))
     damped = pid.PidAxisGains(kp=0.1, ki=11.75, kd=4.55, derivative_cutoff_hz=50.0)
     assert linear.damping(damped, PAPER)['zeta'] > 0.05
-    shipped_calm = linear.calm_swing(shipped, pitch=psi0)
-    damped_calm = linear.calm_swing(replace(shipped, pitch=damped), pitch=psi0)
-    assert shipped_calm['peak_hz'] == pytest.approx(found['frequency_hz'], rel=0.15)
+    cycling = linear.calm_swing(replace(shipped, pitch=ROUND5), pitch=psi0)
+    settling = linear.calm_swing(replace(shipped, pitch=damped), pitch=psi0)
+    assert cycling['peak_hz'] == pytest.approx(found['frequency_hz'], rel=0.15)
     assert found['zeta'] < 0.0
-    assert shipped_calm['decay'] > 0.7 and shipped_calm['swing_rad'] > 0.01   # a limit cycle
-    assert damped_calm['decay'] < 0.5                                        # dies out
+    assert cycling['decay'] > 0.7 and cycling['swing_rad'] > 0.01     # a limit cycle
+    assert settling['decay'] < 0.5                                   # dies out
+
+
+def test_the_shipped_pid_has_a_damped_pitch_loop_and_settles_in_calm_air():
+    shipped = pid.default_gains()
+    assert linear.damping(shipped.pitch, PAPER)['zeta'] >= 0.05    # round 6's requirement
+    calm = linear.calm_swing(shipped)
+    assert calm['decay'] < 0.7 and calm['swing_rad'] < 0.01
 
 
 def test_no_pid_in_the_tuning_box_damps_the_beam_as_an_acceleration_term_does():
@@ -83,6 +93,7 @@ def test_no_pid_in_the_tuning_box_damps_the_beam_as_an_acceleration_term_does():
         assert lo * (1 - 1e-9) <= gains[name] <= hi * (1 + 1e-9)
     assert zeta == pytest.approx(linear.damping(pid.PidAxisGains(**gains), PAPER)['zeta'])
     assert zeta > linear.damping(pid.default_gains().pitch, PAPER)['zeta']
+    assert zeta > linear.damping(ROUND5, PAPER)['zeta']
     assert zeta < 0.2
     with_acceleration, zeta_dd = linear.most_damped(dict(box, kdd=(0.01, 200.0)), PAPER,
                                                     maxiter=60)

@@ -217,12 +217,14 @@ def default_gains() -> PidGains:
     """
     Return the shipped, tuned gains (3 significant digits).
 
-    Round 5 with the gust in training: of the searches of docs/tuning.md, the one with the
-    best held-out score for the PID (the AFC's best is its round 4).
+    Round 6 of docs/tuning.md: the best held-out score of the searches whose linearised
+    pitch loop has a damping ratio of at least 0.05 (``simulation.linear``); the better
+    scoring PIDs of rounds 4 and 5 are linearly unstable near hover and limit-cycle in calm
+    air. (The AFC's best is its round 4.)
     """
     return PidGains(
-        pitch=PidAxisGains(kp=1.18, ki=66.6, kd=18.6, derivative_cutoff_hz=5.98),
-        yaw=PidAxisGains(kp=8.06, ki=58.1, kd=17.7, derivative_cutoff_hz=2.28))
+        pitch=PidAxisGains(kp=0.676, ki=23.9, kd=10.2, derivative_cutoff_hz=12.4),
+        yaw=PidAxisGains(kp=15.0, ki=62.7, kd=14.5, derivative_cutoff_hz=1.66))
 
 
 class PidTwoAxisController(TwoAxisController):

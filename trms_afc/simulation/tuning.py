@@ -31,6 +31,7 @@ import sys
 import time
 from typing import Dict
 from typing import List
+from typing import Optional
 
 import numpy as np
 
@@ -38,6 +39,7 @@ from trms_afc.control import afc
 from trms_afc.control import pid
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.physics import plant_file
+from trms_afc.physics.plant import PRESETS
 from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import WindChange
 from trms_afc.physics.wind import WindParams
@@ -266,7 +268,9 @@ def validate_records(paths, seeds=VALIDATION_SEEDS, log=print) -> List[dict]:
     Validate the shipped gains and those of each record (``recorded_gains``), per controller.
 
     Return one row per (gains, controller): its ``validate`` entries and ``held_out_score``;
-    the lowest score of a controller is how a round is chosen (docs/tuning.md).
+    the lowest score of a controller is how a round is chosen (docs/tuning.md). A PID row
+    also says how damped its linearised pitch loop is and how it holds in calm air
+    (``linear.damping``, ``linear.calm_swing``).
     """
     sources = [('shipped', {kind: make() for kind, make in DEFAULTS.items()})]
     sources += [(str(path), recorded_gains(path)) for path in paths]
@@ -276,6 +280,9 @@ def validate_records(paths, seeds=VALIDATION_SEEDS, log=print) -> List[dict]:
             checks = validate(kind, gains, seeds=seeds)
             rows.append({'gains': name, 'controller': kind, 'validation': checks,
                          'score': held_out_score(checks)})
+            if kind == 'pid':
+                rows[-1].update(pitch_damping=linear.damping(gains.pitch, PRESETS['paper']),
+                                calm=linear.calm_swing(gains))
             log(f'[{kind}] {name}: held-out score {rows[-1]["score"]:.4f} rad')
     return rows
 
@@ -284,13 +291,21 @@ def validation_markdown(rows: List[dict]) -> str:
     """Render ``validate_records`` rows as a Markdown table."""
     names = [v['scenario'] for v in rows[0]['validation']] if rows else []
     lines = ['| controller | gains | ' + ' | '.join(
-        f'{n}: own seed / mean +/- sd over seeds' for n in names) + ' | score |',
-        '|---' * (len(names) + 3) + '|']
+        f'{n}: own seed / mean +/- sd over seeds' for n in names) + ' | score | '
+        'PID pitch loop: least damping | PID calm-air swing [rad] / decay |',
+        '|---' * (len(names) + 5) + '|']
     for r in sorted(rows, key=lambda r: (r['controller'], r['score'])):
         cells = [f'{v["rmse_raw"]:.4f} / {v["over_seeds"]["mean"]:.4f} +/- '
                  f'{v["over_seeds"]["sd"]:.4f}' for v in r['validation']]
-        lines.append(f'| {r["controller"].upper()} | {r["gains"]} | ' + ' | '.join(cells)
-                     + f' | {r["score"]:.4f} |')
+        if 'pitch_damping' in r:
+            cells += [f'{r["pitch_damping"]["zeta"]:.3f} at '
+                      f'{r["pitch_damping"]["frequency_hz"]:.2f} Hz',
+                      f'{r["calm"]["swing_rad"]:.4f} / {r["calm"]["decay"]:.2f}']
+        else:
+            cells += ['-', '-']
+        lines.append(f'| {r["controller"].upper()} | {r["gains"]} | ' + ' | '.join(
+            cells[:len(names)]) + f' | {r["score"]:.4f} | ' + ' | '.join(cells[len(names):])
+            + ' |')
     return '\n'.join(lines) + '\n'
 
 
@@ -302,9 +317,28 @@ def on_plant(scenarios: List[Scenario], plant: str) -> List[Scenario]:
 STARTS = ('shipped', 'uniform')
 
 
+def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
+                    params) -> np.ndarray:
+    """
+    Return what each candidate (rows of ``values``, PID gains ``names``) pays for damping.
+
+    0 if its pitch loop, linearised (``linear.damping``), has a least damping ratio of at
+    least ``min_damping``; else 1 (more than any candidate that flies costs) plus 10 per unit
+    of the shortfall, so the search still sees the way toward a damped loop.
+    """
+    base = DEFAULTS['pid']().pitch
+    out = np.zeros(values.shape[0])
+    for i, row in enumerate(values):
+        gains = replace(base, **{k.split('.', 1)[1]: float(v) for k, v in zip(names, row)
+                                 if k.startswith('pitch.')})
+        shortfall = min_damping - linear.damping(gains, params)['zeta']
+        out[i] = 1.0 + 10.0 * shortfall if shortfall > 0.0 else 0.0
+    return out
+
+
 def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0,
          workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
-         with_gust: bool = False, base=None) -> dict:
+         with_gust: bool = False, base=None, min_damping: Optional[float] = None) -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
@@ -313,10 +347,15 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     'uniform' (a Latin hypercube over the whole box: a global search, which does not know
     the start gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``).
     ``base``: the gains to start from and to keep the untuned entries of (default: the
-    shipped ones).
+    shipped ones). ``min_damping`` (PID only): the least damping ratio its linearised pitch
+    loop must have (``damping_penalty``).
     """
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
+    if min_damping is not None and kind != 'pid':
+        raise ValueError('min_damping is for the PID only: the linear analysis '
+                         '(simulation.linear) is of its pitch loop')
+    params = plant_file.read(plant) if plant else PRESETS['paper']
     from scipy.optimize import differential_evolution
     base = base if base is not None else DEFAULTS[kind]()
     names = keys(kind)
@@ -340,6 +379,8 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             # x: (dimensions, candidates) in log space (scipy's vectorized form).
             values = np.exp(x[None, :] if x.ndim == 1 else x.T)
             costs = evaluate(kind, base, values, scenarios, pool, chunks=workers)
+            if min_damping is not None:
+                costs = costs + damping_penalty(values, names, min_damping, params)
             history.extend(costs.tolist())
             return costs
 
@@ -357,13 +398,14 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     return {'controller': kind, 'optimizer': 'scipy.optimize.differential_evolution',
             'popsize': POPSIZE[kind], 'candidates_per_generation': per_generation,
             'generations': generations, 'evaluations': len(history), 'seed': seed,
-            'start_from': start_from,
+            'start_from': start_from, 'min_damping': min_damping,
             'training': [sc.name for sc in scenarios], 'training_duration_s': duration,
             'start_gains': {axis: dict(getattr(base, axis).__dict__) for axis in AXES},
             'start_cost': objective(kind, base, scenarios),
             'cost': float(result.fun), 'wall_s': time.perf_counter() - t0,
             'plant': plant or 'paper',
             'gains': {axis: dict(getattr(best, axis).__dict__) for axis in AXES},
+            'pitch_damping': (linear.damping(best.pitch, params) if kind == 'pid' else None),
             'validation': validate(kind, best, on_plant(validation_scenarios(), plant))}
 
 
@@ -396,6 +438,9 @@ def main(argv=None) -> int:
                         help='tune nothing: how damped can a PID make the pitch loop '
                              '(linear analysis, trms_afc.simulation.linear); with JSON, '
                              'also write the most damped PID there as a record')
+    parser.add_argument('--min-damping', type=float, default=None, metavar='ZETA',
+                        help='PID only: require this least damping ratio of its '
+                             'linearised pitch loop (see --damping)')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -426,6 +471,8 @@ def main(argv=None) -> int:
         print(validation_markdown(rows), end='')
         return 0
     kinds = ['afc', 'pid'] if args.controller == 'both' else [args.controller]
+    if args.min_damping is not None and kinds != ['pid']:
+        parser.error('--min-damping needs --controller pid: it bounds the pitch loop of the PID')
     starts = {}
     if args.start_gains:
         try:
@@ -436,7 +483,8 @@ def main(argv=None) -> int:
     for kind in kinds:
         record[kind] = tune(kind, args.generations, args.seed, args.duration, args.workers,
                             plant=args.plant, start_from=args.start_from,
-                            with_gust=args.with_gust, base=starts.get(kind))
+                            with_gust=args.with_gust, base=starts.get(kind),
+                            min_damping=args.min_damping)
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
