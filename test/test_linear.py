@@ -84,6 +84,8 @@ def test_the_shipped_pid_has_a_damped_pitch_loop_and_settles_in_calm_air():
     assert linear.damping(shipped.pitch, PAPER)['zeta'] >= 0.05    # round 6's requirement
     calm = linear.calm_swing(shipped)
     assert calm['decay'] < 0.7 and calm['swing_rad'] < 0.01
+    from trms_afc.control import afc
+    assert linear.calm_swing(afc.default_gains())['swing_rad'] < 1e-3   # the AFC as well
 
 
 def test_no_pid_in_the_tuning_box_damps_the_beam_as_an_acceleration_term_does():
@@ -108,6 +110,7 @@ def test_trms_tune_damping_prints_the_table_and_writes_a_record_experiments_can_
     assert tuning.main(['--damping', str(out)]) == 0
     text = capsys.readouterr().out
     assert '| shipped |' in text and '| most damped pid |' in text
+    assert 'The AFC flown the same way' in text
     gains = read_record(out)['pid']['pitch']
     assert set(gains) == set(SPACE['pid'])
     assert tuning.recorded_gains(str(out))['pid'].pitch == pid.PidAxisGains(**gains)

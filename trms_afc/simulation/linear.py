@@ -26,6 +26,7 @@ from typing import Tuple
 
 import numpy as np
 
+from trms_afc.control.afc import AfcGains
 from trms_afc.control.pid import PidAxisGains
 from trms_afc.control.pid import PidGains
 from trms_afc.control.reference import ReferenceSpec
@@ -140,21 +141,22 @@ CALM_DURATION = 40.0      # [s]
 ACCELERATION_BOX = (0.01, 200.0)   # [V s^2/rad] of kdd in ``damping_report``
 
 
-def calm_swing(gains: PidGains, plant_path: str = '', pitch: float = CALM_PITCH,
+def calm_swing(gains, plant_path: str = '', pitch: float = CALM_PITCH,
                duration: float = CALM_DURATION) -> Dict[str, float]:
     """
-    Fly the PID in calm air, holding ``pitch``, kicked by a small jerk at 10 s.
+    Fly ``gains`` (``PidGains`` or ``AfcGains``) in calm air, holding ``pitch``, kicked at 10 s.
 
     Returns the pitch error's swing (largest distance from its mean) over the last quarter
     of the run [rad], ``decay`` (that swing over the one of the quarter before: about 1 for a
     limit cycle, well under 1 for a loop that settles) and the peak frequency [Hz] of the
     error over the last half. Ideal sensing: nothing but the loop itself excites it.
     """
+    kind = 'afc' if isinstance(gains, AfcGains) else 'pid'
     sc = Scenario(name='calm_hold', duration=duration, plant_file=plant_path,
-                  pid_gains=gains, reference_yaw=ReferenceSpec('constant'),
+                  reference_yaw=ReferenceSpec('constant'),
                   reference_pitch=ReferenceSpec('constant', 0.0, 20.0, pitch, 0.0),
-                  jerks=[Jerk(10.0, 0.02, 0.0, 0.2)])
-    series = simulate(sc, 'pid', ideal_sensing=True).series
+                  jerks=[Jerk(10.0, 0.02, 0.0, 0.2)], **{f'{kind}_gains': gains})
+    series = simulate(sc, kind, ideal_sensing=True).series
     t, e = series['t'], series['raw_pitch'] - series['pitch']
 
     def swing(a, b):
@@ -169,12 +171,14 @@ def calm_swing(gains: PidGains, plant_path: str = '', pitch: float = CALM_PITCH,
 
 
 def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
-                   plant_path: str = '', seed: int = 0, maxiter: int = 200) -> dict:
+                   plant_path: str = '', seed: int = 0, maxiter: int = 200,
+                   afc_gains: AfcGains = None) -> dict:
     """
     How damped can a PID make the pitch loop: the shipped PID, the most damped in ``box``.
 
     Also the most damped loop with an acceleration term (``kdd``, the e'' of the AFC's s)
-    over the same box and budget, and both PIDs flown in calm air (``calm_swing``).
+    over the same box and budget, and both PIDs flown in calm air (``calm_swing``); with
+    ``afc_gains``, that AFC flown the same way.
     """
     p = plant_file.read(plant_path) if plant_path else PRESETS['paper']
     best, zeta = most_damped(box, p, seed=seed, maxiter=maxiter)
@@ -193,7 +197,8 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
     assert abs(rows['most_damped_pid']['zeta'] - zeta) < 1e-9
     assert abs(rows['most_damped_with_acceleration']['zeta'] - zeta_dd) < 1e-9
     return {'plant': plant_path or 'paper', 'operating_points': list(OPERATING_POINTS),
-            'delay_s': LoopDelay().seconds, 'rows': rows}
+            'delay_s': LoopDelay().seconds, 'rows': rows,
+            'afc_calm': calm_swing(afc_gains, plant_path) if afc_gains else None}
 
 
 def damping_markdown(report: dict) -> str:
@@ -214,4 +219,8 @@ def damping_markdown(report: dict) -> str:
                      f'{g["kd"]:.3g} | {g["derivative_cutoff_hz"]:.3g} | '
                      f'{g.get("kdd", 0.0):.3g} | {row["zeta"]:.3f} | '
                      f'{row["frequency_hz"]:.2f} / {row["pitch"]:g} | {calm_cells} |')
+    if report.get('afc_calm'):
+        calm = report['afc_calm']
+        lines += ['', f'The AFC flown the same way in calm air: swing {calm["swing_rad"]:.1e} '
+                  f'rad, decay {calm["decay"]:.2f}.']
     return '\n'.join(lines) + '\n'

@@ -454,7 +454,7 @@ def main(argv=None) -> int:
             parser.error(str(err))
     if args.damping is not None:
         report = linear.damping_report(pid.default_gains(), SPACE['pid'], args.plant,
-                                       seed=args.seed)
+                                       seed=args.seed, afc_gains=afc.default_gains())
         print(linear.damping_markdown(report), end='')
         if args.damping:
             row = report['rows']['most_damped_pid']
