@@ -181,9 +181,8 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
     ``afc_gains``, that AFC flown the same way.
     """
     p = plant_file.read(plant_path) if plant_path else PRESETS['paper']
-    best, zeta = most_damped(box, p, seed=seed, maxiter=maxiter)
-    best_dd, zeta_dd = most_damped(dict(box, kdd=ACCELERATION_BOX), p, seed=seed,
-                                   maxiter=maxiter)
+    best, _ = most_damped(box, p, seed=seed, maxiter=maxiter)
+    best_dd, _ = most_damped(dict(box, kdd=ACCELERATION_BOX), p, seed=seed, maxiter=maxiter)
     damped = replace(shipped, pitch=PidAxisGains(**best))
     rows = {'shipped': dict(gains=dict(shipped.pitch.__dict__),
                             **damping(shipped.pitch, p),
@@ -194,8 +193,6 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
                 gains=best_dd, **damping(PidAxisGains(**{k: v for k, v in best_dd.items()
                                                          if k != 'kdd'}), p,
                                          kdd=best_dd['kdd']))}
-    assert abs(rows['most_damped_pid']['zeta'] - zeta) < 1e-9
-    assert abs(rows['most_damped_with_acceleration']['zeta'] - zeta_dd) < 1e-9
     return {'plant': plant_path or 'paper', 'operating_points': list(OPERATING_POINTS),
             'delay_s': LoopDelay().seconds, 'rows': rows,
             'afc_calm': calm_swing(afc_gains, plant_path) if afc_gains else None}

@@ -318,15 +318,16 @@ STARTS = ('shipped', 'uniform')
 
 
 def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
-                    params) -> np.ndarray:
+                    params, base=None) -> np.ndarray:
     """
     Return what each candidate (rows of ``values``, PID gains ``names``) pays for damping.
 
     0 if its pitch loop, linearised (``linear.damping``), has a least damping ratio of at
     least ``min_damping``; else 1 (more than any candidate that flies costs) plus 10 per unit
-    of the shortfall, so the search still sees the way toward a damped loop.
+    of the shortfall, so the search still sees the way toward a damped loop. ``base``: the
+    PID gains the untuned entries come from (default: the shipped ones).
     """
-    base = DEFAULTS['pid']().pitch
+    base = (base if base is not None else DEFAULTS['pid']()).pitch
     out = np.zeros(values.shape[0])
     for i, row in enumerate(values):
         gains = replace(base, **{k.split('.', 1)[1]: float(v) for k, v in zip(names, row)
@@ -380,7 +381,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             values = np.exp(x[None, :] if x.ndim == 1 else x.T)
             costs = evaluate(kind, base, values, scenarios, pool, chunks=workers)
             if min_damping is not None:
-                costs = costs + damping_penalty(values, names, min_damping, params)
+                costs = costs + damping_penalty(values, names, min_damping, params, base)
             history.extend(costs.tolist())
             return costs
 
