@@ -82,6 +82,9 @@ def test_round5s_pid_oscillates_where_the_linear_loop_says_and_a_damped_one_sett
 def test_the_shipped_pid_has_a_damped_pitch_loop_and_settles_in_calm_air():
     shipped = pid.default_gains()
     assert linear.damping(shipped.pitch, PAPER)['zeta'] >= 0.05    # round 6's requirement
+    # and on every plant of the Monte Carlo, where round 5's was mostly unstable
+    assert linear.damping_over_draws(shipped.pitch)['min'] > 0.0
+    assert linear.damping_over_draws(ROUND5)['unstable'] > 50
     calm = linear.calm_swing(shipped)
     assert calm['decay'] < 0.7 and calm['swing_rad'] < 0.01
     from trms_afc.control import afc
@@ -110,6 +113,7 @@ def test_trms_tune_damping_prints_the_table_and_writes_a_record_experiments_can_
     assert tuning.main(['--damping', str(out)]) == 0
     text = capsys.readouterr().out
     assert '| shipped |' in text and '| most damped pid |' in text
+    assert ' / 0 | ' in text.split('| shipped |')[1].splitlines()[0]   # stable on every draw
     assert 'The AFC flown the same way' in text
     gains = read_record(out)['pid']['pitch']
     assert set(gains) == set(SPACE['pid'])

@@ -32,11 +32,14 @@ from trms_afc.control.pid import PidGains
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.physics import plant_file
 from trms_afc.physics.plant import hover_voltage
+from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PlantParams
 from trms_afc.physics.plant import PRESETS
 from trms_afc.physics.wind import Jerk
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
+from trms_afc.simulation.monte_carlo import DEFAULT_SPREAD
+from trms_afc.simulation.monte_carlo import draw_variants
 
 OPERATING_POINTS = (0.0, 0.2, 0.4)   # [rad] pitch, inside the Test 1-4 references
 # States of the closed loop: pitch, its rate, tau1, the integral of e, the rate and
@@ -136,6 +139,28 @@ def most_damped(box: Dict[str, Tuple[float, float]], p: PlantParams,
     return dict(zip(names, (float(v) for v in np.exp(result.x)))), float(-result.fun)
 
 
+# The plants of Test 4's Monte Carlo: its 100 variants, seed 21, +/-20 %.
+DRAWS = 100
+DRAW_SEED = 21
+
+
+def damping_over_draws(gains: PidAxisGains, plant_path: str = '', n: int = DRAWS,
+                       seed: int = DRAW_SEED,
+                       spread: float = DEFAULT_SPREAD) -> Dict[str, float]:
+    """
+    Return the least damping of the pitch loop over the Monte Carlo's plant draws.
+
+    The draws are those of ``monte_carlo.draw_variants(n, spread, seed)`` (the same plants
+    the paper suite flies, for a scenario of that seed), on the paper preset or the plant
+    file. Returns {'min', 'median', 'unstable' (how many draws < 0), 'draws'}.
+    """
+    base = plant_file.base(plant_path) if plant_path else None
+    zetas = np.array([damping(gains, make_params('paper', scale, base=base))['zeta']
+                      for scale in draw_variants(n, spread, seed).scales])
+    return {'min': float(np.min(zetas)), 'median': float(np.median(zetas)),
+            'unstable': int(np.count_nonzero(zetas < 0.0)), 'draws': int(n)}
+
+
 CALM_PITCH = 0.4          # [rad] the calm-air hold of ``calm_swing``
 CALM_DURATION = 40.0      # [s]
 ACCELERATION_BOX = (0.01, 200.0)   # [V s^2/rad] of kdd in ``damping_report``
@@ -186,9 +211,11 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
     damped = replace(shipped, pitch=PidAxisGains(**best))
     rows = {'shipped': dict(gains=dict(shipped.pitch.__dict__),
                             **damping(shipped.pitch, p),
-                            calm=calm_swing(shipped, plant_path)),
+                            calm=calm_swing(shipped, plant_path),
+                            over_draws=damping_over_draws(shipped.pitch, plant_path)),
             'most_damped_pid': dict(gains=best, **damping(damped.pitch, p),
-                                    calm=calm_swing(damped, plant_path)),
+                                    calm=calm_swing(damped, plant_path),
+                                    over_draws=damping_over_draws(damped.pitch, plant_path)),
             'most_damped_with_acceleration': dict(
                 gains=best_dd, **damping(PidAxisGains(**{k: v for k, v in best_dd.items()
                                                          if k != 'kdd'}), p,
@@ -203,15 +230,23 @@ def damping_markdown(report: dict) -> str:
     points = ', '.join(f'{v:g}' for v in report['operating_points'])
     lines = [f'Pitch loop linearised at {points} rad ({report["plant"]} plant, '
              f'{report["delay_s"] * 1e3:g} ms delay): least damping ratio and its mode; '
-             f'calm air at {CALM_PITCH:g} rad: swing of the error over the last 10 s and '
-             'its decay (about 1: a limit cycle).', '',
+             f'the same over the plants of the Monte Carlo of Test 4 ({DRAWS} draws, seed '
+             f'{DRAW_SEED}); calm air at {CALM_PITCH:g} rad: swing of the error over the last '
+             '10 s and its decay (about 1: a limit cycle).', '',
              '| controller | kp | ki | kd | cutoff [Hz] | kdd | least damping | at [Hz] / '
-             '[rad] | calm swing [rad] | decay |', '|---|---|---|---|---|---|---|---|---|---|']
+             f'[rad] | over {DRAWS} plant draws: min / median / unstable | calm swing [rad] | '
+             'decay |', '|---|---|---|---|---|---|---|---|---|---|---|']
     for name, row in report['rows'].items():
         g = row['gains']
         calm = row.get('calm')
         calm_cells = (f'{calm["swing_rad"]:.4f} | {calm["decay"]:.2f}' if calm
                       else 'not flown (no such kernel) | -')
+        draws = row.get('over_draws')
+        if draws:
+            calm_cells = (f'{draws["min"]:.3f} / {draws["median"]:.3f} / {draws["unstable"]} | '
+                          + calm_cells)
+        else:
+            calm_cells = '- | ' + calm_cells
         lines.append(f'| {name.replace("_", " ")} | {g["kp"]:.3g} | {g["ki"]:.3g} | '
                      f'{g["kd"]:.3g} | {g["derivative_cutoff_hz"]:.3g} | '
                      f'{g.get("kdd", 0.0):.3g} | {row["zeta"]:.3f} | '

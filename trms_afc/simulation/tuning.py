@@ -282,6 +282,7 @@ def validate_records(paths, seeds=VALIDATION_SEEDS, log=print) -> List[dict]:
                          'score': held_out_score(checks)})
             if kind == 'pid':
                 rows[-1].update(pitch_damping=linear.damping(gains.pitch, PRESETS['paper']),
+                                over_draws=linear.damping_over_draws(gains.pitch),
                                 calm=linear.calm_swing(gains))
             log(f'[{kind}] {name}: held-out score {rows[-1]["score"]:.4f} rad')
     return rows
@@ -292,14 +293,17 @@ def validation_markdown(rows: List[dict]) -> str:
     names = [v['scenario'] for v in rows[0]['validation']] if rows else []
     lines = ['| controller | gains | ' + ' | '.join(
         f'{n}: own seed / mean +/- sd over seeds' for n in names) + ' | score | '
-        'PID pitch loop: least damping | PID calm-air swing [rad] / decay |',
+        'PID pitch loop: least damping (over the Monte Carlo plants: min, unstable) | '
+        'PID calm-air swing [rad] / decay |',
         '|---' * (len(names) + 5) + '|']
     for r in sorted(rows, key=lambda r: (r['controller'], r['score'])):
         cells = [f'{v["rmse_raw"]:.4f} / {v["over_seeds"]["mean"]:.4f} +/- '
                  f'{v["over_seeds"]["sd"]:.4f}' for v in r['validation']]
         if 'pitch_damping' in r:
+            draws = r['over_draws']
             cells += [f'{r["pitch_damping"]["zeta"]:.3f} at '
-                      f'{r["pitch_damping"]["frequency_hz"]:.2f} Hz',
+                      f'{r["pitch_damping"]["frequency_hz"]:.2f} Hz ({draws["min"]:.3f}, '
+                      f'{draws["unstable"]} of {draws["draws"]})',
                       f'{r["calm"]["swing_rad"]:.4f} / {r["calm"]["decay"]:.2f}']
         else:
             cells += ['-', '-']
