@@ -219,6 +219,23 @@ def test_trms_tune_min_damping_bounds_the_pid_it_finds(tmp_path, capsys):
     assert 'needs --controller pid' in capsys.readouterr().err
     with pytest.raises(ValueError, match='PID only'):
         tuning.tune('afc', generations=1, min_damping=0.0)
+    assert record['damped_axes'] == 'both'
+    assert record['yaw_damping']['zeta'] >= 0.07
+
+
+def test_the_damping_penalty_takes_the_least_damped_of_the_axes_asked_for():
+    from trms_afc.physics.plant import PRESETS
+    from trms_afc.simulation import linear
+    names = tuning.keys('pid')
+    shipped = pid.default_gains()
+    values = np.array([[tuning.gains_to_vector('pid', shipped)[k] for k in names]])
+    paper = PRESETS['paper']
+    pitch = linear.damping(shipped.pitch, paper)['zeta']
+    yaw = linear.damping(shipped.yaw, paper, axis='yaw')['zeta']
+    assert yaw < 0.05 <= pitch       # round 6: a damped pitch loop, a lightly damped yaw
+    assert tuning.damping_penalty(values, names, 0.05, paper, axes='pitch')[0] == 0.0
+    both = tuning.damping_penalty(values, names, 0.05, paper, axes='both')[0]
+    assert both == pytest.approx(1.0 + 10.0 * (0.05 - yaw))
 
 
 def test_trms_tune_can_start_from_the_gains_of_a_record(tmp_path):
@@ -426,7 +443,9 @@ def test_trms_tune_validate_ranks_the_shipped_and_recorded_gains(tmp_path, monke
     zeta = linear.damping(kp_half, PRESETS['paper'])['zeta']
     line = next(line for line in table if str(record) in line)
     assert f'{zeta:.3f} at' in line                   # how damped its pitch loop is
-    assert next(line for line in table if line.startswith('| AFC')).endswith('| - | - |')
+    assert next(line for line in table if line.startswith('| AFC')).endswith('| - | - | - |')
+    yaw = linear.damping(pid.default_gains().yaw, PRESETS['paper'], axis='yaw')['zeta']
+    assert f'| {yaw:.3f} at' in line
     record.write_text('{}')
     assert tuning.main(['--validate', str(record)]) == 0   # an empty record adds nothing
     record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': -1.0}}}}))

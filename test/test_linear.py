@@ -44,6 +44,39 @@ def test_the_plant_rows_are_the_jacobian_of_the_plant_equations(psi0):
     assert 0.5 * a[2, 6] == pytest.approx(by_u[2], rel=1e-6)
 
 
+@pytest.mark.parametrize('psi0', [0.0, 0.4])
+def test_the_yaw_rows_are_the_jacobian_of_the_plant_equations_with_pitch_held(psi0):
+    u0 = hover_voltage(psi0, PAPER)
+    tau1 = PAPER.k1 * u0 / PAPER.T10
+    m1 = PAPER.a1 * tau1 * tau1 + PAPER.b1 * tau1
+    ratio = PAPER.T0 / PAPER.Tp
+    z = PAPER.kc * (1.0 - ratio) * m1                      # eq (10) at steady state
+    # the tail voltage that holds the yaw still against the cross reaction kc m1
+    trial = derivatives(0.0, (psi0, 0.0, 0.0, 0.0, tau1, 0.0, z), (u0, 0.0), (0.0, 0.0),
+                        PAPER)
+    assert trial[3] == pytest.approx(-PAPER.kc * m1 / PAPER.I2)
+    inertia, viscous, stiffness, dm, k, t0, t1 = linear.axis_model('yaw', psi0, PAPER)
+    tau2 = next(t for t in np.linspace(-1.0, 1.0, 200001)
+                if PAPER.a2 * abs(t) * t + PAPER.b2 * t >= PAPER.kc * m1)
+    assert dm == pytest.approx(2.0 * PAPER.a2 * abs(tau2) + PAPER.b2, rel=1e-3)
+    u2 = tau2 * PAPER.T20 / PAPER.k2
+    x0 = np.array([psi0, 0.0, 0.0, 0.0, tau1, tau2, z])
+    a = linear.closed_loop_matrix(ZERO, psi0, PAPER, axis='yaw')
+    h = 1e-6
+
+    def rhs(x):
+        d = derivatives(0.0, x, (u0, u2), (0.0, 0.0), PAPER)
+        return np.array([d[2], d[3], d[5]])
+
+    for ours, theirs in {0: 2, 1: 3, 2: 5}.items():
+        step = np.zeros(7)
+        step[theirs] = h
+        jacobian = (rhs(x0 + step) - rhs(x0 - step)) / (2.0 * h)
+        assert a[:3, ours] == pytest.approx(jacobian, rel=1e-3, abs=1e-6), ours
+    with pytest.raises(ValueError, match='axis'):
+        linear.axis_model('roll', 0.0, PAPER)
+
+
 def test_without_gains_the_loop_has_the_beam_pendulum_and_the_motor_lag():
     a = linear.closed_loop_matrix(ZERO, 0.0, PAPER)
     values = np.linalg.eigvals(a)
@@ -115,6 +148,7 @@ def test_trms_tune_damping_prints_the_table_and_writes_a_record_experiments_can_
     assert '| shipped |' in text and '| most damped pid |' in text
     assert ' / 0 | ' in text.split('| shipped |')[1].splitlines()[0]   # stable on every draw
     assert 'The AFC flown the same way' in text
+    assert 'The yaw loop of the shipped PID' in text
     gains = read_record(out)['pid']['pitch']
     assert set(gains) == set(SPACE['pid'])
     assert tuning.recorded_gains(str(out))['pid'].pitch == pid.PidAxisGains(**gains)

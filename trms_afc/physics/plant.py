@@ -492,13 +492,15 @@ class Plant:
         self.x = x0 if x0 is not None else (0.0,) * N_STATES
 
 
+def rotor_for_thrust(torque: float, a: float, b: float) -> float:
+    """Return the rotor state tau whose thrust ``rotor_thrust(tau, a, b)`` is ``torque``."""
+    sign = 1.0 if torque >= 0.0 else -1.0
+    return sign * (-b + math.sqrt(b * b + 4.0 * a * abs(torque))) / (2.0 * a)
+
+
 def hover_voltage(pitch: float, p: PlantParams = PRESETS['paper']) -> float:
     """Return the main voltage holding ``pitch`` [rad]: M1 = Mg sin(psi), u1 = tau1*T10/k1."""
-    torque = p.Mg * math.sin(pitch)
-    # Invert the odd thrust curve a|tau|tau + b tau = torque.
-    sign = 1.0 if torque >= 0.0 else -1.0
-    tau = sign * (-p.b1 + math.sqrt(p.b1 * p.b1 + 4.0 * p.a1 * abs(torque))) / (2.0 * p.a1)
-    return tau * p.T10 / p.k1
+    return rotor_for_thrust(p.Mg * math.sin(pitch), p.a1, p.b1) * p.T10 / p.k1
 
 
 def batch_state(n: int) -> list:

@@ -14,7 +14,8 @@ optionally with an acceleration term -kdd a (a the same low pass of psi''), the 
 the AFC's s has and a PID has not. The sample, the hold and the command delay, (command_delay
 + 1/2) control periods, enter as a first-order Pade approximation. With r = 0 the closed loop
 is linear: its least damping ratio over the operating points says how oscillatory a
-controller of these gains is near hover, whatever excites it (the turbulence does).
+controller of these gains is near hover, whatever excites it (the turbulence does). The yaw
+loop is linearised the same way (``axis_model``), with the pitch held.
 """
 
 from dataclasses import dataclass
@@ -35,6 +36,8 @@ from trms_afc.physics.plant import hover_voltage
 from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PlantParams
 from trms_afc.physics.plant import PRESETS
+from trms_afc.physics.plant import rotor_for_thrust
+from trms_afc.physics.plant import rotor_thrust
 from trms_afc.physics.wind import Jerk
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
@@ -60,22 +63,46 @@ class LoopDelay:
         return self.control_period * (self.command_delay + 0.5)
 
 
+AXES = ('pitch', 'yaw')
+
+
+def axis_model(axis: str, psi0: float, p: PlantParams) -> Tuple[float, ...]:
+    """
+    Return one axis linearised at rest, the beam held at pitch ``psi0`` by its hover voltage.
+
+    (inertia, viscous friction, stiffness, dM/dtau, k, T0, T1) of
+    ``inertia angle'' = dM/dtau tau - viscous angle' - stiffness angle`` and
+    ``T1 tau' = k u - T0 tau``. Pitch: eqs (1), (6), the stiffness of gravity. Yaw: eqs (4),
+    (7) (Kcable is the stiffness), its rotor at the speed whose thrust holds the steady
+    cross reaction kc m of the hovering main rotor, eq (10).
+    """
+    tau1 = p.k1 * hover_voltage(psi0, p) / p.T10
+    if axis == 'pitch':
+        return (p.I1, p.B1psi, p.Mg * math.cos(psi0), 2.0 * p.a1 * abs(tau1) + p.b1, p.k1,
+                p.T10, p.T11)
+    if axis != 'yaw':
+        raise ValueError(f'axis must be one of {AXES}, got {axis!r}')
+    m_cross = (tau1 * p.T10 / (p.k1 * p.u_limit) if p.cross_from_tau
+               else rotor_thrust(tau1, p.a1, p.b1))
+    tau2 = rotor_for_thrust(p.kc * m_cross, p.a2, p.b2)
+    return (p.I2, p.B1phi, p.Kcable, 2.0 * p.a2 * abs(tau2) + p.b2, p.k2, p.T20, p.T21)
+
+
 def closed_loop_matrix(gains: PidAxisGains, psi0: float, p: PlantParams,
-                       delay: LoopDelay = LoopDelay(), kdd: float = 0.0) -> np.ndarray:
-    """Return A (7 x 7) of x' = A x: the pitch loop under ``gains`` linearised at ``psi0``."""
-    tau0 = p.k1 * hover_voltage(psi0, p) / p.T10
-    dm = 2.0 * p.a1 * abs(tau0) + p.b1
-    stiffness = p.Mg * math.cos(psi0)
+                       delay: LoopDelay = LoopDelay(), kdd: float = 0.0,
+                       axis: str = 'pitch') -> np.ndarray:
+    """Return A (7 x 7) of x' = A x: ``axis`` under ``gains``, linearised at pitch ``psi0``."""
+    inertia, viscous, stiffness, dm, k, t0, t1 = axis_model(axis, psi0, p)
     tf = 1.0 / (2.0 * math.pi * gains.derivative_cutoff_hz)
     d = delay.seconds
 
     def rhs(x):
-        psi, rate, tau, integral, v, a, w = x
-        acc = (dm * tau - stiffness * psi - p.B1psi * rate) / p.I1
-        u = -gains.kp * psi + gains.ki * integral - gains.kd * v - kdd * a
+        angle, rate, tau, integral, v, a, w = x
+        acc = (dm * tau - stiffness * angle - viscous * rate) / inertia
+        u = -gains.kp * angle + gains.ki * integral - gains.kd * v - kdd * a
         # Pade (1 - s d/2) / (1 + s d/2) = -1 + 2 / (1 + s d/2)
         applied = -u + 2.0 * w
-        return np.array([rate, acc, (p.k1 * applied - p.T10 * tau) / p.T11, -psi,
+        return np.array([rate, acc, (k * applied - t0 * tau) / t1, -angle,
                          (rate - v) / tf, (acc - a) / tf, 2.0 * (u - w) / d])
 
     return np.column_stack([rhs(column) for column in np.eye(N_STATES)])
@@ -101,11 +128,13 @@ def least_damped(a: np.ndarray, delay: LoopDelay) -> Tuple[float, float]:
 
 
 def damping(gains: PidAxisGains, p: PlantParams, delay: LoopDelay = LoopDelay(),
-            kdd: float = 0.0, points: Sequence[float] = OPERATING_POINTS) -> Dict[str, float]:
+            kdd: float = 0.0, points: Sequence[float] = OPERATING_POINTS,
+            axis: str = 'pitch') -> Dict[str, float]:
     """Return the least damping ratio over ``points`` and where: zeta, frequency_hz, pitch."""
     out = {'zeta': math.inf, 'frequency_hz': 0.0, 'pitch': 0.0}
     for psi0 in points:
-        zeta, freq = least_damped(closed_loop_matrix(gains, psi0, p, delay, kdd), delay)
+        zeta, freq = least_damped(closed_loop_matrix(gains, psi0, p, delay, kdd, axis),
+                                  delay)
         if zeta < out['zeta']:
             out = {'zeta': zeta, 'frequency_hz': freq, 'pitch': float(psi0)}
     return out
@@ -145,8 +174,8 @@ DRAW_SEED = 21
 
 
 def damping_over_draws(gains: PidAxisGains, plant_path: str = '', n: int = DRAWS,
-                       seed: int = DRAW_SEED,
-                       spread: float = DEFAULT_SPREAD) -> Dict[str, float]:
+                       seed: int = DRAW_SEED, spread: float = DEFAULT_SPREAD,
+                       axis: str = 'pitch') -> Dict[str, float]:
     """
     Return the least damping of the pitch loop over the Monte Carlo's plant draws.
 
@@ -155,7 +184,8 @@ def damping_over_draws(gains: PidAxisGains, plant_path: str = '', n: int = DRAWS
     file. Returns {'min', 'median', 'unstable' (how many draws < 0), 'draws'}.
     """
     base = plant_file.base(plant_path) if plant_path else None
-    zetas = np.array([damping(gains, make_params('paper', scale, base=base))['zeta']
+    zetas = np.array([damping(gains, make_params('paper', scale, base=base),
+                              axis=axis)['zeta']
                       for scale in draw_variants(n, spread, seed).scales])
     return {'min': float(np.min(zetas)), 'median': float(np.median(zetas)),
             'unstable': int(np.count_nonzero(zetas < 0.0)), 'draws': int(n)}
@@ -222,6 +252,9 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
                                          kdd=best_dd['kdd']))}
     return {'plant': plant_path or 'paper', 'operating_points': list(OPERATING_POINTS),
             'delay_s': LoopDelay().seconds, 'rows': rows,
+            'shipped_yaw': dict(damping(shipped.yaw, p, axis='yaw'),
+                                over_draws=damping_over_draws(shipped.yaw, plant_path,
+                                                              axis='yaw')),
             'afc_calm': calm_swing(afc_gains, plant_path) if afc_gains else None}
 
 
@@ -251,6 +284,12 @@ def damping_markdown(report: dict) -> str:
                      f'{g["kd"]:.3g} | {g["derivative_cutoff_hz"]:.3g} | '
                      f'{g.get("kdd", 0.0):.3g} | {row["zeta"]:.3f} | '
                      f'{row["frequency_hz"]:.2f} / {row["pitch"]:g} | {calm_cells} |')
+    yaw = report.get('shipped_yaw')
+    if yaw:
+        lines += ['', f'The yaw loop of the shipped PID, linearised the same way: least damping '
+                  f'{yaw["zeta"]:.3f} at {yaw["frequency_hz"]:.2f} Hz; over the plant draws '
+                  f'{yaw["over_draws"]["min"]:.3f} / {yaw["over_draws"]["median"]:.3f} / '
+                  f'{yaw["over_draws"]["unstable"]}.']
     if report.get('afc_calm'):
         calm = report['afc_calm']
         lines += ['', f'The AFC flown the same way in calm air: swing {calm["swing_rad"]:.1e} '

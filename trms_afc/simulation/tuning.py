@@ -281,8 +281,10 @@ def validate_records(paths, seeds=VALIDATION_SEEDS, log=print) -> List[dict]:
             rows.append({'gains': name, 'controller': kind, 'validation': checks,
                          'score': held_out_score(checks)})
             if kind == 'pid':
-                rows[-1].update(pitch_damping=linear.damping(gains.pitch, PRESETS['paper']),
+                paper = PRESETS['paper']
+                rows[-1].update(pitch_damping=linear.damping(gains.pitch, paper),
                                 over_draws=linear.damping_over_draws(gains.pitch),
+                                yaw_damping=linear.damping(gains.yaw, paper, axis='yaw'),
                                 calm=linear.calm_swing(gains))
             log(f'[{kind}] {name}: held-out score {rows[-1]["score"]:.4f} rad')
     return rows
@@ -294,8 +296,8 @@ def validation_markdown(rows: List[dict]) -> str:
     lines = ['| controller | gains | ' + ' | '.join(
         f'{n}: own seed / mean +/- sd over seeds' for n in names) + ' | score | '
         'PID pitch loop: least damping (over the Monte Carlo plants: min, unstable) | '
-        'PID calm-air swing [rad] / decay |',
-        '|---' * (len(names) + 5) + '|']
+        'PID yaw loop: least damping | PID calm-air swing [rad] / decay |',
+        '|---' * (len(names) + 6) + '|']
     for r in sorted(rows, key=lambda r: (r['controller'], r['score'])):
         cells = [f'{v["rmse_raw"]:.4f} / {v["over_seeds"]["mean"]:.4f} +/- '
                  f'{v["over_seeds"]["sd"]:.4f}' for v in r['validation']]
@@ -304,9 +306,11 @@ def validation_markdown(rows: List[dict]) -> str:
             cells += [f'{r["pitch_damping"]["zeta"]:.3f} at '
                       f'{r["pitch_damping"]["frequency_hz"]:.2f} Hz ({draws["min"]:.3f}, '
                       f'{draws["unstable"]} of {draws["draws"]})',
+                      f'{r["yaw_damping"]["zeta"]:.3f} at '
+                      f'{r["yaw_damping"]["frequency_hz"]:.2f} Hz',
                       f'{r["calm"]["swing_rad"]:.4f} / {r["calm"]["decay"]:.2f}']
         else:
-            cells += ['-', '-']
+            cells += ['-', '-', '-']
         lines.append(f'| {r["controller"].upper()} | {r["gains"]} | ' + ' | '.join(
             cells[:len(names)]) + f' | {r["score"]:.4f} | ' + ' | '.join(cells[len(names):])
             + ' |')
@@ -321,29 +325,35 @@ def on_plant(scenarios: List[Scenario], plant: str) -> List[Scenario]:
 STARTS = ('shipped', 'uniform')
 
 
+DAMPED_AXES = {'pitch': ('pitch',), 'both': AXES}
+
+
 def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
-                    params, base=None) -> np.ndarray:
+                    params, base=None, axes: str = 'both') -> np.ndarray:
     """
     Return what each candidate (rows of ``values``, PID gains ``names``) pays for damping.
 
-    0 if its pitch loop, linearised (``linear.damping``), has a least damping ratio of at
-    least ``min_damping``; else 1 (more than any candidate that flies costs) plus 10 per unit
-    of the shortfall, so the search still sees the way toward a damped loop. ``base``: the
-    PID gains the untuned entries come from (default: the shipped ones).
+    0 if each loop of ``axes`` ('both' or 'pitch'), linearised (``linear.damping``), has a
+    least damping ratio of at least ``min_damping``; else 1 (more than any candidate that
+    flies costs) plus 10 per unit of the largest shortfall, so the search still sees the way
+    toward damped loops. ``base``: the PID gains the untuned entries come from (default:
+    the shipped ones).
     """
-    base = (base if base is not None else DEFAULTS['pid']()).pitch
+    base = base if base is not None else DEFAULTS['pid']()
     out = np.zeros(values.shape[0])
     for i, row in enumerate(values):
-        gains = replace(base, **{k.split('.', 1)[1]: float(v) for k, v in zip(names, row)
-                                 if k.startswith('pitch.')})
-        shortfall = min_damping - linear.damping(gains, params)['zeta']
+        gains = vector_to_gains('pid', base, dict(zip(names, (float(v) for v in row))))
+        zeta = min(linear.damping(getattr(gains, axis), params, axis=axis)['zeta']
+                   for axis in DAMPED_AXES[axes])
+        shortfall = min_damping - zeta
         out[i] = 1.0 + 10.0 * shortfall if shortfall > 0.0 else 0.0
     return out
 
 
 def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0,
          workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
-         with_gust: bool = False, base=None, min_damping: Optional[float] = None) -> dict:
+         with_gust: bool = False, base=None, min_damping: Optional[float] = None,
+         damped_axes: str = 'both') -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
@@ -352,8 +362,8 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     'uniform' (a Latin hypercube over the whole box: a global search, which does not know
     the start gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``).
     ``base``: the gains to start from and to keep the untuned entries of (default: the
-    shipped ones). ``min_damping`` (PID only): the least damping ratio its linearised pitch
-    loop must have (``damping_penalty``).
+    shipped ones). ``min_damping`` (PID only): the least damping ratio its linearised loops
+    of ``damped_axes`` ('both' or 'pitch') must have (``damping_penalty``).
     """
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
@@ -385,7 +395,8 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             values = np.exp(x[None, :] if x.ndim == 1 else x.T)
             costs = evaluate(kind, base, values, scenarios, pool, chunks=workers)
             if min_damping is not None:
-                costs = costs + damping_penalty(values, names, min_damping, params, base)
+                costs = costs + damping_penalty(values, names, min_damping, params, base,
+                                                damped_axes)
             history.extend(costs.tolist())
             return costs
 
@@ -404,6 +415,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             'popsize': POPSIZE[kind], 'candidates_per_generation': per_generation,
             'generations': generations, 'evaluations': len(history), 'seed': seed,
             'start_from': start_from, 'min_damping': min_damping,
+            'damped_axes': damped_axes if min_damping is not None else None,
             'training': [sc.name for sc in scenarios], 'training_duration_s': duration,
             'start_gains': {axis: dict(getattr(base, axis).__dict__) for axis in AXES},
             'start_cost': objective(kind, base, scenarios),
@@ -411,6 +423,8 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             'plant': plant or 'paper',
             'gains': {axis: dict(getattr(best, axis).__dict__) for axis in AXES},
             'pitch_damping': (linear.damping(best.pitch, params) if kind == 'pid' else None),
+            'yaw_damping': (linear.damping(best.yaw, params, axis='yaw') if kind == 'pid'
+                            else None),
             'validation': validate(kind, best, on_plant(validation_scenarios(), plant))}
 
 
@@ -445,7 +459,10 @@ def main(argv=None) -> int:
                              'also write the most damped PID there as a record')
     parser.add_argument('--min-damping', type=float, default=None, metavar='ZETA',
                         help='PID only: require this least damping ratio of its '
-                             'linearised pitch loop (see --damping)')
+                             'linearised loops (see --damping)')
+    parser.add_argument('--damped-axes', choices=sorted(DAMPED_AXES), default='both',
+                        help='the loops --min-damping applies to (default both; round 6 '
+                             'of docs/tuning.md used pitch)')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -489,7 +506,7 @@ def main(argv=None) -> int:
         record[kind] = tune(kind, args.generations, args.seed, args.duration, args.workers,
                             plant=args.plant, start_from=args.start_from,
                             with_gust=args.with_gust, base=starts.get(kind),
-                            min_damping=args.min_damping)
+                            min_damping=args.min_damping, damped_axes=args.damped_axes)
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
