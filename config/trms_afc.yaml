@@ -120,15 +120,15 @@
         e_max: 0.944  # [0.01, 10]
     pid:
       pitch:
-        kp: 0.676  # [0, 500]
-        ki: 23.9  # [0, 500]
-        kd: 10.2  # [0, 500]
-        derivative_cutoff_hz: 12.4  # [0.1, 500]
+        kp: 1.4  # [0, 500]
+        ki: 55.5  # [0, 500]
+        kd: 15.5  # [0, 500]
+        derivative_cutoff_hz: 9.62  # [0.1, 500]
       yaw:
-        kp: 15.0  # [0, 500]
-        ki: 62.7  # [0, 500]
-        kd: 14.5  # [0, 500]
-        derivative_cutoff_hz: 1.66  # [0.1, 500]
+        kp: 10.5  # [0, 500]
+        ki: 24.6  # [0, 500]
+        kd: 11.9  # [0, 500]
+        derivative_cutoff_hz: 1.69  # [0.1, 500]
 /**/reference_generator:
   ros__parameters:
     rate_hz: 100.0  # [1, 2000]

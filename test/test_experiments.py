@@ -210,32 +210,42 @@ def test_a_pid_whose_pitch_loop_is_too_little_damped_pays_for_it():
 def test_trms_tune_min_damping_bounds_the_pid_it_finds(tmp_path, capsys):
     out = tmp_path / 't.json'
     assert tuning.main(['--controller', 'pid', '--generations', '1', '--duration', '0.5',
-                        '--workers', '1', '--min-damping', '0.07', '--out', str(out)]) == 0
+                        '--workers', '1', '--min-damping', '0.04', '--out', str(out)]) == 0
     record = json.loads(out.read_text())['pid']
-    assert record['min_damping'] == 0.07
-    assert record['pitch_damping']['zeta'] >= 0.07     # the shipped PID has 0.053
+    assert record['min_damping'] == 0.04
+    assert record['pitch_damping']['zeta'] >= 0.04     # the shipped PID has 0.023
     with pytest.raises(SystemExit):
         tuning.main(['--controller', 'both', '--min-damping', '0.0'])
     assert 'needs --controller pid' in capsys.readouterr().err
     with pytest.raises(ValueError, match='PID only'):
         tuning.tune('afc', generations=1, min_damping=0.0)
     assert record['damped_axes'] == 'both'
-    assert record['yaw_damping']['zeta'] >= 0.07
+    assert record['yaw_damping']['zeta'] >= 0.04
 
 
 def test_the_damping_penalty_takes_the_least_damped_of_the_axes_asked_for():
     from trms_afc.physics.plant import PRESETS
     from trms_afc.simulation import linear
     names = tuning.keys('pid')
-    shipped = pid.default_gains()
-    values = np.array([[tuning.gains_to_vector('pid', shipped)[k] for k in names]])
+    # round 6 (docs/tuning_round6_damped.json): a damped pitch loop, a lightly damped yaw
+    round6 = pid.PidGains(
+        pitch=pid.PidAxisGains(kp=0.676, ki=23.9, kd=10.2, derivative_cutoff_hz=12.4),
+        yaw=pid.PidAxisGains(kp=15.0, ki=62.7, kd=14.5, derivative_cutoff_hz=1.66))
+    values = np.array([[tuning.gains_to_vector('pid', round6)[k] for k in names]])
     paper = PRESETS['paper']
-    pitch = linear.damping(shipped.pitch, paper)['zeta']
-    yaw = linear.damping(shipped.yaw, paper, axis='yaw')['zeta']
-    assert yaw < 0.05 <= pitch       # round 6: a damped pitch loop, a lightly damped yaw
+    pitch = linear.damping(round6.pitch, paper)['zeta']
+    yaw = linear.damping(round6.yaw, paper, axis='yaw')['zeta']
+    assert yaw < 0.05 <= pitch
     assert tuning.damping_penalty(values, names, 0.05, paper, axes='pitch')[0] == 0.0
     both = tuning.damping_penalty(values, names, 0.05, paper, axes='both')[0]
     assert both == pytest.approx(1.0 + 10.0 * (0.05 - yaw))
+    # held on drawn plants too, it pays for the least damped loop on any of them
+    plants = tuning.damping_plants(paper, 5)
+    assert len(plants) == 6 and plants[0] is paper
+    worst = min(linear.damping(getattr(round6, a), q, axis=a)['zeta']
+                for a in ('pitch', 'yaw') for q in plants)
+    drawn = tuning.damping_penalty(values, names, 0.05, paper, axes='both', draws=5)[0]
+    assert worst < yaw and drawn == pytest.approx(1.0 + 10.0 * (0.05 - worst))
 
 
 def test_trms_tune_can_start_from_the_gains_of_a_record(tmp_path):

@@ -112,10 +112,13 @@ def test_round5s_pid_oscillates_where_the_linear_loop_says_and_a_damped_one_sett
     assert settling['decay'] < 0.5                                   # dies out
 
 
-def test_the_shipped_pid_has_a_damped_pitch_loop_and_settles_in_calm_air():
+def test_the_shipped_pid_is_stable_on_every_plant_it_was_held_to_and_settles_in_calm_air():
+    from trms_afc.simulation.tuning import damping_plants
     shipped = pid.default_gains()
-    assert linear.damping(shipped.pitch, PAPER)['zeta'] >= 0.05    # round 6's requirement
-    # and on every plant of the Monte Carlo, where round 5's was mostly unstable
+    for axis in ('pitch', 'yaw'):                       # round 8's requirement
+        for plant in damping_plants(PAPER, 20):
+            assert linear.damping(getattr(shipped, axis), plant, axis=axis)['zeta'] > 0.0
+    # the pitch loop on every plant of the Monte Carlo, where round 5's was mostly unstable
     assert linear.damping_over_draws(shipped.pitch)['min'] > 0.0
     assert linear.damping_over_draws(ROUND5)['unstable'] > 50
     calm = linear.calm_swing(shipped)

@@ -217,14 +217,14 @@ def default_gains() -> PidGains:
     """
     Return the shipped, tuned gains (3 significant digits).
 
-    Round 6 of docs/tuning.md: the best held-out score of the searches whose linearised
-    pitch loop has a damping ratio of at least 0.05 (``simulation.linear``); the better
-    scoring PIDs of rounds 4 and 5 are linearly unstable near hover and limit-cycle in calm
-    air. (The AFC's best is its round 4.)
+    Round 8 of docs/tuning.md: the best held-out score of the searches whose linearised pitch
+    and yaw loops are stable on the paper plant and on 20 plants drawn +/-20 % around it
+    (``simulation.linear``); the PIDs of rounds 4 and 5 are linearly unstable near hover
+    and limit-cycle in calm air. (The AFC's best is its round 4.)
     """
     return PidGains(
-        pitch=PidAxisGains(kp=0.676, ki=23.9, kd=10.2, derivative_cutoff_hz=12.4),
-        yaw=PidAxisGains(kp=15.0, ki=62.7, kd=14.5, derivative_cutoff_hz=1.66))
+        pitch=PidAxisGains(kp=1.4, ki=55.5, kd=15.5, derivative_cutoff_hz=9.62),
+        yaw=PidAxisGains(kp=10.5, ki=24.6, kd=11.9, derivative_cutoff_hz=1.69))
 
 
 class PidTwoAxisController(TwoAxisController):

@@ -39,6 +39,7 @@ from trms_afc.control import afc
 from trms_afc.control import pid
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.physics import plant_file
+from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PRESETS
 from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import WindChange
@@ -48,6 +49,7 @@ from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
 from trms_afc.simulation.closed_loop import simulate_batch
 from trms_afc.simulation.monte_carlo import diverged
+from trms_afc.simulation.monte_carlo import draw_variants
 from trms_afc.simulation.records import read_record
 
 SPACE = {
@@ -328,23 +330,38 @@ STARTS = ('shipped', 'uniform')
 DAMPED_AXES = {'pitch': ('pitch',), 'both': AXES}
 
 
+# Plants the damping requirement may also hold on (``--damping-draws``): a stream of the
+# Monte Carlo draws that no scenario, held-out check or Monte Carlo uses.
+DAMPING_DRAW_SEED = 501
+
+
+def damping_plants(params, draws: int = 0, spread: float = 0.2) -> list:
+    """Return ``params`` and ``draws`` plants drawn around it (seed ``DAMPING_DRAW_SEED``)."""
+    if draws < 1:
+        return [params]
+    scales = draw_variants(draws, spread, DAMPING_DRAW_SEED).scales
+    return [params] + [make_params('paper', scale, base=params) for scale in scales]
+
+
 def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
-                    params, base=None, axes: str = 'both') -> np.ndarray:
+                    params, base=None, axes: str = 'both', draws: int = 0) -> np.ndarray:
     """
     Return what each candidate (rows of ``values``, PID gains ``names``) pays for damping.
 
     0 if each loop of ``axes`` ('both' or 'pitch'), linearised (``linear.damping``), has a
-    least damping ratio of at least ``min_damping``; else 1 (more than any candidate that
-    flies costs) plus 10 per unit of the largest shortfall, so the search still sees the way
-    toward damped loops. ``base``: the PID gains the untuned entries come from (default:
-    the shipped ones).
+    least damping ratio of at least ``min_damping``, on ``params`` and on ``draws`` plants
+    drawn around it (``damping_plants``); else 1 (more than any candidate that flies costs)
+    plus 10 per unit of the largest shortfall, so the search still sees the way toward
+    damped loops. ``base``: the PID gains the untuned entries come from (default: the
+    shipped ones).
     """
     base = base if base is not None else DEFAULTS['pid']()
+    plants = damping_plants(params, draws)
     out = np.zeros(values.shape[0])
     for i, row in enumerate(values):
         gains = vector_to_gains('pid', base, dict(zip(names, (float(v) for v in row))))
-        zeta = min(linear.damping(getattr(gains, axis), params, axis=axis)['zeta']
-                   for axis in DAMPED_AXES[axes])
+        zeta = min(linear.damping(getattr(gains, axis), plant, axis=axis)['zeta']
+                   for axis in DAMPED_AXES[axes] for plant in plants)
         shortfall = min_damping - zeta
         out[i] = 1.0 + 10.0 * shortfall if shortfall > 0.0 else 0.0
     return out
@@ -353,7 +370,7 @@ def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
 def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0,
          workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
          with_gust: bool = False, base=None, min_damping: Optional[float] = None,
-         damped_axes: str = 'both') -> dict:
+         damped_axes: str = 'both', damping_draws: int = 0) -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
@@ -363,7 +380,8 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     the start gains). ``with_gust``: train on the gust overload too (``tuning_scenarios``).
     ``base``: the gains to start from and to keep the untuned entries of (default: the
     shipped ones). ``min_damping`` (PID only): the least damping ratio its linearised loops
-    of ``damped_axes`` ('both' or 'pitch') must have (``damping_penalty``).
+    of ``damped_axes`` ('both' or 'pitch') must have, on the plant and on ``damping_draws``
+    plants drawn around it (``damping_penalty``).
     """
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
@@ -396,7 +414,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             costs = evaluate(kind, base, values, scenarios, pool, chunks=workers)
             if min_damping is not None:
                 costs = costs + damping_penalty(values, names, min_damping, params, base,
-                                                damped_axes)
+                                                damped_axes, damping_draws)
             history.extend(costs.tolist())
             return costs
 
@@ -416,6 +434,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
             'generations': generations, 'evaluations': len(history), 'seed': seed,
             'start_from': start_from, 'min_damping': min_damping,
             'damped_axes': damped_axes if min_damping is not None else None,
+            'damping_draws': damping_draws if min_damping is not None else None,
             'training': [sc.name for sc in scenarios], 'training_duration_s': duration,
             'start_gains': {axis: dict(getattr(base, axis).__dict__) for axis in AXES},
             'start_cost': objective(kind, base, scenarios),
@@ -460,6 +479,10 @@ def main(argv=None) -> int:
     parser.add_argument('--min-damping', type=float, default=None, metavar='ZETA',
                         help='PID only: require this least damping ratio of its '
                              'linearised loops (see --damping)')
+    parser.add_argument('--damping-draws', type=int, default=0, metavar='N',
+                        help='with --min-damping: require it on N plants drawn +/-20 %% '
+                             'around the plant too (a stream of their own, seed '
+                             f'{DAMPING_DRAW_SEED})')
     parser.add_argument('--damped-axes', choices=sorted(DAMPED_AXES), default='both',
                         help='the loops --min-damping applies to (default both; round 6 '
                              'of docs/tuning.md used pitch)')
@@ -506,7 +529,8 @@ def main(argv=None) -> int:
         record[kind] = tune(kind, args.generations, args.seed, args.duration, args.workers,
                             plant=args.plant, start_from=args.start_from,
                             with_gust=args.with_gust, base=starts.get(kind),
-                            min_damping=args.min_damping, damped_axes=args.damped_axes)
+                            min_damping=args.min_damping, damped_axes=args.damped_axes,
+                            damping_draws=args.damping_draws)
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
