@@ -455,7 +455,7 @@ def test_trms_tune_validate_ranks_the_shipped_and_recorded_gains(tmp_path, monke
     assert f'{zeta:.3f} at' in line                   # how damped its pitch loop is
     assert next(line for line in table if line.startswith('| AFC')).endswith('| - | - | - |')
     yaw = linear.damping(pid.default_gains().yaw, PRESETS['paper'], axis='yaw')['zeta']
-    assert f'| {yaw:.3f} at' in line
+    assert f'| {yaw:.3f} at' in line and ' of 100) |' in line
     record.write_text('{}')
     assert tuning.main(['--validate', str(record)]) == 0   # an empty record adds nothing
     record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': -1.0}}}}))

@@ -10,7 +10,11 @@ from trms_afc.control import pid
 from trms_afc.physics.plant import derivatives
 from trms_afc.physics.plant import hover_voltage
 from trms_afc.physics.plant import PRESETS
+from trms_afc.control.reference import ReferenceSpec
+from trms_afc.physics.wind import Jerk
 from trms_afc.simulation import linear
+from trms_afc.simulation.closed_loop import Scenario
+from trms_afc.simulation.closed_loop import simulate
 from trms_afc.simulation.tuning import SPACE
 
 PAPER = PRESETS['paper']
@@ -110,6 +114,33 @@ def test_round5s_pid_oscillates_where_the_linear_loop_says_and_a_damped_one_sett
     assert found['zeta'] < 0.0
     assert cycling['decay'] > 0.7 and cycling['swing_rad'] > 0.01     # a limit cycle
     assert settling['decay'] < 0.5                                   # dies out
+
+
+def test_a_yaw_loop_the_analysis_finds_unstable_on_a_drawn_plant_limit_cycles_there():
+    from trms_afc.physics.plant import make_params
+    from trms_afc.simulation.monte_carlo import draw_variants
+    round6 = pid.PidGains(
+        pitch=pid.PidAxisGains(kp=0.676, ki=23.9, kd=10.2, derivative_cutoff_hz=12.4),
+        yaw=pid.PidAxisGains(kp=15.0, ki=62.7, kd=14.5, derivative_cutoff_hz=1.66))
+    scales = draw_variants(linear.DRAWS, 0.2, linear.DRAW_SEED).scales
+    found = [linear.damping(round6.yaw, make_params('paper', scale), axis='yaw')
+             for scale in scales]
+    worst = min(range(len(scales)), key=lambda i: found[i]['zeta'])
+    assert found[worst]['zeta'] < 0.0
+    sc = Scenario(name='calm', duration=60.0, plant_scale=scales[worst], pid_gains=round6,
+                  reference_pitch=ReferenceSpec('constant', 0.0, 20.0, 0.4, 0.0),
+                  reference_yaw=ReferenceSpec('constant'), jerks=[Jerk(10.0, 0.0, 0.02, 0.2)])
+    series = simulate(sc, 'pid', ideal_sensing=True).series
+    t, e = series['t'], series['raw_yaw'] - series['yaw']
+
+    def swing(a, b):
+        part = e[(t >= a) & (t < b)]
+        return np.max(np.abs(part - np.mean(part)))
+
+    assert swing(45.0, 60.0) > 0.01 and swing(45.0, 60.0) / swing(30.0, 45.0) > 0.8
+    late = e[t >= 30.0] - np.mean(e[t >= 30.0])
+    peak = np.fft.rfftfreq(late.size, t[1] - t[0])[np.argmax(np.abs(np.fft.rfft(late))[1:]) + 1]
+    assert peak == pytest.approx(found[worst]['frequency_hz'], rel=0.2)
 
 
 def test_the_shipped_pid_is_stable_on_every_plant_it_was_held_to_and_settles_in_calm_air():

@@ -287,6 +287,8 @@ def validate_records(paths, seeds=VALIDATION_SEEDS, log=print) -> List[dict]:
                 rows[-1].update(pitch_damping=linear.damping(gains.pitch, paper),
                                 over_draws=linear.damping_over_draws(gains.pitch),
                                 yaw_damping=linear.damping(gains.yaw, paper, axis='yaw'),
+                                yaw_over_draws=linear.damping_over_draws(gains.yaw,
+                                                                         axis='yaw'),
                                 calm=linear.calm_swing(gains))
             log(f'[{kind}] {name}: held-out score {rows[-1]["score"]:.4f} rad')
     return rows
@@ -298,7 +300,7 @@ def validation_markdown(rows: List[dict]) -> str:
     lines = ['| controller | gains | ' + ' | '.join(
         f'{n}: own seed / mean +/- sd over seeds' for n in names) + ' | score | '
         'PID pitch loop: least damping (over the Monte Carlo plants: min, unstable) | '
-        'PID yaw loop: least damping | PID calm-air swing [rad] / decay |',
+        'PID yaw loop: the same | PID calm-air swing [rad] / decay |',
         '|---' * (len(names) + 6) + '|']
     for r in sorted(rows, key=lambda r: (r['controller'], r['score'])):
         cells = [f'{v["rmse_raw"]:.4f} / {v["over_seeds"]["mean"]:.4f} +/- '
@@ -309,7 +311,9 @@ def validation_markdown(rows: List[dict]) -> str:
                       f'{r["pitch_damping"]["frequency_hz"]:.2f} Hz ({draws["min"]:.3f}, '
                       f'{draws["unstable"]} of {draws["draws"]})',
                       f'{r["yaw_damping"]["zeta"]:.3f} at '
-                      f'{r["yaw_damping"]["frequency_hz"]:.2f} Hz',
+                      f'{r["yaw_damping"]["frequency_hz"]:.2f} Hz '
+                      f'({r["yaw_over_draws"]["min"]:.3f}, {r["yaw_over_draws"]["unstable"]} of '
+                      f'{r["yaw_over_draws"]["draws"]})',
                       f'{r["calm"]["swing_rad"]:.4f} / {r["calm"]["decay"]:.2f}']
         else:
             cells += ['-', '-', '-']
