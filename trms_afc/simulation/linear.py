@@ -173,20 +173,25 @@ DRAWS = 100
 DRAW_SEED = 21
 
 
-def damping_over_draws(gains: PidAxisGains, plant_path: str = '', n: int = DRAWS,
-                       seed: int = DRAW_SEED, spread: float = DEFAULT_SPREAD,
+def drawn_plants(params: PlantParams, n: int, seed: int,
+                 spread: float = DEFAULT_SPREAD) -> list:
+    """Return the ``n`` plants that ``draw_variants(n, spread, seed)`` makes of ``params``."""
+    return [make_params('paper', scale, base=params)
+            for scale in draw_variants(n, spread, seed).scales]
+
+
+def damping_over_draws(gains: PidAxisGains, params: PlantParams = PRESETS['paper'],
+                       n: int = DRAWS, seed: int = DRAW_SEED, spread: float = DEFAULT_SPREAD,
                        axis: str = 'pitch') -> Dict[str, float]:
     """
-    Return the least damping of the pitch loop over the Monte Carlo's plant draws.
+    Return the least damping of the ``axis`` loop over the Monte Carlo's plant draws.
 
-    The draws are those of ``monte_carlo.draw_variants(n, spread, seed)`` (the same plants
-    the paper suite flies, for a scenario of that seed), on the paper preset or the plant
-    file. Returns {'min', 'median', 'unstable' (how many draws < 0), 'draws'}.
+    The draws are ``drawn_plants(params, n, seed, spread)``: for the paper preset and the
+    default seed, the plants the paper suite flies in Test 4's Monte Carlo. Returns
+    {'min', 'median', 'unstable' (how many draws < 0), 'draws'}.
     """
-    base = plant_file.base(plant_path) if plant_path else None
-    zetas = np.array([damping(gains, make_params('paper', scale, base=base),
-                              axis=axis)['zeta']
-                      for scale in draw_variants(n, spread, seed).scales])
+    zetas = np.array([damping(gains, plant, axis=axis)['zeta']
+                      for plant in drawn_plants(params, n, seed, spread)])
     return {'min': float(np.min(zetas)), 'median': float(np.median(zetas)),
             'unstable': int(np.count_nonzero(zetas < 0.0)), 'draws': int(n)}
 
@@ -242,10 +247,10 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
     rows = {'shipped': dict(gains=dict(shipped.pitch.__dict__),
                             **damping(shipped.pitch, p),
                             calm=calm_swing(shipped, plant_path),
-                            over_draws=damping_over_draws(shipped.pitch, plant_path)),
+                            over_draws=damping_over_draws(shipped.pitch, p)),
             'most_damped_pid': dict(gains=best, **damping(damped.pitch, p),
                                     calm=calm_swing(damped, plant_path),
-                                    over_draws=damping_over_draws(damped.pitch, plant_path)),
+                                    over_draws=damping_over_draws(damped.pitch, p)),
             'most_damped_with_acceleration': dict(
                 gains=best_dd, **damping(PidAxisGains(**{k: v for k, v in best_dd.items()
                                                          if k != 'kdd'}), p,
@@ -253,8 +258,7 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
     return {'plant': plant_path or 'paper', 'operating_points': list(OPERATING_POINTS),
             'delay_s': LoopDelay().seconds, 'rows': rows,
             'shipped_yaw': dict(damping(shipped.yaw, p, axis='yaw'),
-                                over_draws=damping_over_draws(shipped.yaw, plant_path,
-                                                              axis='yaw')),
+                                over_draws=damping_over_draws(shipped.yaw, p, axis='yaw')),
             'afc_calm': calm_swing(afc_gains, plant_path) if afc_gains else None}
 
 

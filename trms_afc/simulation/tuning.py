@@ -39,7 +39,6 @@ from trms_afc.control import afc
 from trms_afc.control import pid
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.physics import plant_file
-from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PRESETS
 from trms_afc.physics.wind import Gust
 from trms_afc.physics.wind import WindChange
@@ -49,7 +48,6 @@ from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
 from trms_afc.simulation.closed_loop import simulate_batch
 from trms_afc.simulation.monte_carlo import diverged
-from trms_afc.simulation.monte_carlo import draw_variants
 from trms_afc.simulation.records import read_record
 
 SPACE = {
@@ -339,12 +337,9 @@ DAMPED_AXES = {'pitch': ('pitch',), 'both': AXES}
 DAMPING_DRAW_SEED = 501
 
 
-def damping_plants(params, draws: int = 0, spread: float = 0.2) -> list:
+def damping_plants(params, draws: int = 0) -> list:
     """Return ``params`` and ``draws`` plants drawn around it (seed ``DAMPING_DRAW_SEED``)."""
-    if draws < 1:
-        return [params]
-    scales = draw_variants(draws, spread, DAMPING_DRAW_SEED).scales
-    return [params] + [make_params('paper', scale, base=params) for scale in scales]
+    return [params] + (linear.drawn_plants(params, draws, DAMPING_DRAW_SEED) if draws else [])
 
 
 def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
@@ -391,7 +386,7 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
     if min_damping is not None and kind != 'pid':
         raise ValueError('min_damping is for the PID only: the linear analysis '
-                         '(simulation.linear) is of its pitch loop')
+                         '(simulation.linear) is of its loops')
     params = plant_file.read(plant) if plant else PRESETS['paper']
     from scipy.optimize import differential_evolution
     base = base if base is not None else DEFAULTS[kind]()
