@@ -79,3 +79,28 @@ def test_compiled_and_interpreted_kernels_agree_bit_for_bit(tmp_path):
     # The runs moved: a run that stayed at rest would agree trivially.
     assert np.max(np.abs(compiled['afc_False']['pitch'])) > 0.05
     assert np.max(np.abs(compiled['pid_batch']['yaw'])) > 0.05
+
+
+def test_a_node_process_loads_its_kernels_without_scipy_linalg():
+    # jit hides scipy.linalg from numba's BLAS probe (a sixth of a warm node's start); a
+    # kernel then still runs, and scipy.linalg still imports when asked for.
+    code = ('import sys; from trms_afc.control.controllers import make_controller; '
+            'c = make_controller("afc"); c.step(0.01, 0.01, (0.1, 0, 0), (0.1, 0, 0), 2e-3); '
+            'print("scipy.linalg" in sys.modules); import scipy.linalg; '
+            'print(scipy.linalg.solve([[2.0]], [4.0])[0])')
+    done = subprocess.run([sys.executable, '-c', code], env=dict(os.environ),
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.split() == ['False', '2.0']
+
+
+def test_no_kernel_calls_what_the_blas_probe_chooses_for():
+    # Without the probe numba multiplies np.correlate and np.convolve by a loop, not by BLAS:
+    # a kernel calling them would compute differently in each process (jit._load_numpy_support).
+    import inspect
+    from trms_afc.tools import warm_up  # noqa: F401 (imports every module with kernels)
+    sources = {k.__name__: inspect.getsource(getattr(k, 'py_func', k)) for k in jit.KERNELS}
+    assert len(sources) > 20
+    for name, source in sources.items():
+        for call in ('correlate', 'convolve'):
+            assert call not in source, f'kernel {name} calls np.{call}'

@@ -19,6 +19,7 @@ import hashlib
 import os
 from pathlib import Path
 import shutil
+import sys
 import tempfile
 
 ENABLED = os.environ.get('TRMS_JIT', '1') != '0'
@@ -76,6 +77,26 @@ if ENABLED:
     # Numba reads its cache location once, at import: set it first, unless the user did.
     os.environ.setdefault('NUMBA_CACHE_DIR', str(cache_dir()))
     import numba
+
+    def _load_numpy_support() -> None:
+        """
+        Import numba's numpy support now, without its probe for BLAS.
+
+        ``numba.np.arraymath`` looks for BLAS by importing scipy.linalg, 0.15-0.18 s of each
+        warm process's start here, only to choose how np.correlate and np.convolve multiply,
+        which no kernel calls (``test_jit`` checks). So scipy.linalg is hidden while it loads.
+        np.dot and np.linalg look for BLAS themselves when they compile, and still find it.
+        """
+        if 'scipy.linalg' in sys.modules:
+            import numba.np.arraymath  # noqa: F401 (the probe is free: scipy.linalg is loaded)
+            return
+        sys.modules['scipy.linalg'] = None   # an import of it raises ImportError
+        try:
+            import numba.np.arraymath  # noqa: F401
+        finally:
+            del sys.modules['scipy.linalg']
+
+    _load_numpy_support()
 
     def kernel(function):
         """Compile ``function`` with numba (cached on disk); the same source either way."""
