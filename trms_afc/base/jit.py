@@ -16,6 +16,7 @@ run after an install compiles (``scripts/setup_venv.sh`` does it, through
 """
 
 import hashlib
+import importlib
 import os
 from pathlib import Path
 import shutil
@@ -87,12 +88,12 @@ if ENABLED:
         which no kernel calls (``test_jit`` checks). So scipy.linalg is hidden while it loads.
         np.dot and np.linalg look for BLAS themselves when they compile, and still find it.
         """
-        if 'scipy.linalg' in sys.modules:
-            import numba.np.arraymath  # noqa: F401 (the probe is free: scipy.linalg is loaded)
+        if 'scipy.linalg' in sys.modules:     # then the probe costs nothing
+            importlib.import_module('numba.np.arraymath')
             return
         sys.modules['scipy.linalg'] = None   # an import of it raises ImportError
         try:
-            import numba.np.arraymath  # noqa: F401
+            importlib.import_module('numba.np.arraymath')
         finally:
             del sys.modules['scipy.linalg']
 
