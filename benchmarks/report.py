@@ -3,6 +3,8 @@
 from typing import Dict
 from typing import List
 
+from benchmarks.ros_loop import config_label
+
 # What limits a goal when it is missed, and what would move it (see the profile section).
 LIMITS = {
     'AFC step / simple-pid step': (
@@ -40,12 +42,13 @@ LIMITS = {
         'executors and Fast DDS leave little room. Ours adds to the floor: the controller '
         'ticks phase_lead (0.2 '
         'ms) after a joint state arrives, on its own timer, so its latency is that of the '
-        'floor plus that lead and one step; the driver also runs the plant, the safety rules '
+        'floor plus that lead and one step (stepping on arrival, tick_mode arrival, removes '
+        'the lead: its rows); the driver also runs the plant, the safety rules '
         'and its diagnostics. The events executor is the better one here; composing the '
         'nodes in one process or C++ nodes would move the rest.'),
     'start-up': (
         'Each process imports rclpy, numpy and numba (about 0.4 s) and loads numba at its '
-        'first kernel call (about 0.45 s, then about 10 ms per kernel from the cache); the '
+        'first kernel call (about 0.15 s, then about 10 ms per kernel from the cache); the '
         'rest is DDS discovery between three processes that start at once, which with Fast '
         'DDS defaults can wait for a periodic announcement (see the discovery variants).'),
     'tracking': (
@@ -180,16 +183,16 @@ def _ros(ros) -> List[str]:
              '[% of a core] |', '|---|---|---|---|---|---|---|---|---|---|']
     for r in ros['rows']:
         if 'error' in r:
-            lines.append(f'| {r["rate_hz"]:g} Hz | {r["executor"]} | {r["error"]} |||||||| ')
+            lines.append(f'| {r["rate_hz"]:g} Hz | {config_label(r)} | {r["error"]} |||||||| ')
             continue
         d, c, lat, cpu = r['driver'], r['controller'], r['latency_ms'], r['cpu_percent']
         if 'period_error_ms' not in d or 'period_error_ms' not in c or 'median' not in lat:
-            lines.append(f'| {r["rate_hz"]:g} Hz | {r["executor"]} | no samples (driver '
+            lines.append(f'| {r["rate_hz"]:g} Hz | {config_label(r)} | no samples (driver '
                          f'{d.get("samples", 0)}, controller {c.get("samples", 0)}) |||||||| ')
             continue
         pe = d['period_error_ms']
         lines.append(
-            f'| {r["rate_hz"]:g} Hz | {r["executor"]} | {d["achieved_rate_hz"]:.1f} | '
+            f'| {r["rate_hz"]:g} Hz | {config_label(r)} | {d["achieved_rate_hz"]:.1f} | '
             f'{pe["p50"]:.3f} / {pe["p99"]:.3f} / {pe["max"]:.2f} | '
             f'{100 * d["within_0_5ms"]:.2f} % | {d["skipped_ticks"]} | '
             f'{c["achieved_rate_hz"]:.1f} | {c["period_error_ms"]["p99"]:.3f} | '
@@ -213,13 +216,13 @@ def _ros(ros) -> List[str]:
         for r in floors:
             f = r['floor']
             if 'error' in f:
-                lines.append(f'| {r["rate_hz"]:g} Hz | {r["executor"]} | {f["error"]} '
+                lines.append(f'| {r["rate_hz"]:g} Hz | {config_label(r)} | {f["error"]} '
                              '|||||||')
                 continue
             t, lat, rt = f['timer'], f['latency_ms'], f['round_trip_ms']
             ratios = ', '.join(f'{k} {v:.1f}x' for k, v in r.get('vs_floor', {}).items())
             lines.append(
-                f'| {r["rate_hz"]:g} Hz | {r["executor"]} | {100 * t["within_0_5ms"]:.2f} % | '
+                f'| {r["rate_hz"]:g} Hz | {config_label(r)} | {100 * t["within_0_5ms"]:.2f} % | '
                 f'{t["skipped_ticks"]} | {t["longest_period_ms"]:.2f} | '
                 f'{lat["median"]:.3f} / {lat["p99"]:.3f} | {rt["median"]:.3f} / '
                 f'{rt["p99"]:.3f} | {f["busiest_cpu_percent"]:.0f} | {ratios} |')

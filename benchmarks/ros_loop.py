@@ -30,6 +30,10 @@ Method:
   stamp to the publish, the delivery of the joint state, the age of the sample when the
   controller's timer fires (its timer is phase-locked to the arrivals, ``phase_lead``
   after them: 0.2 ms by default), the controller step, and the delivery of the command.
+* **Tick mode**: rows marked ``tick_mode arrival`` run the controller with that parameter:
+  it steps in the joint state's callback, so the latency has no lead and no timer in it.
+  The default stays ``timer`` (issue 12); the arrival rows use the floor of their rate and
+  executor measured for the timer row.
 * **CPU per node**: utime + stime of each node process from /proc/<pid>/stat over the
   measurement window, divided by the window's wall time (100 % = one core).
 """
@@ -53,6 +57,9 @@ NODES = (('trms_driver', 'trms_driver'), ('afc_controller', 'afc_controller'),
          ('reference_generator', 'reference_generator'))
 RATES = (200.0, 500.0, 1000.0)
 EXECUTORS = ('single', 'events')
+# The controller's tick_mode measured with each executor: the default, a timer locked to the
+# joint states, with both; stepping on each arrival with the events executor as well.
+TICK_MODES = {'single': ('timer',), 'events': ('timer', 'arrival')}
 # Goals of issue 12, at 500 Hz and 1 kHz.
 GOAL_RATE = 1000.0        # the rate of the CPU goal
 GOAL_WITHIN = 0.999       # share of driver periods within +/-0.5 ms
@@ -82,13 +89,22 @@ def _environment(domain_id: int, home: Path, executor: str) -> Dict[str, str]:
     return env
 
 
-def _start_nodes(namespace: str, rate: float, env, log_dir: Path) -> Dict[str, subprocess.Popen]:
+def config_label(row: Dict[str, object]) -> str:
+    """Name a row's configuration: its executor, and the controller's tick_mode if not timer."""
+    mode = row.get('tick_mode', 'timer')
+    return row['executor'] + ('' if mode == 'timer' else f', tick_mode {mode}')
+
+
+def _start_nodes(namespace: str, rate: float, env, log_dir: Path,
+                 tick_mode: str = 'timer') -> Dict[str, subprocess.Popen]:
     children = {}
     for name, module in NODES:
         cmd = [sys.executable, '-m', f'trms_afc.nodes.{module}', '--ros-args', '-r',
                f'__ns:={namespace}']
         if name in ('trms_driver', 'afc_controller'):
             cmd += ['-p', f'rate_hz:={rate:.1f}']
+        if name == 'afc_controller':
+            cmd += ['-p', f'tick_mode:={tick_mode}']
         with open(log_dir / f'{name}.log', 'wb') as log:
             children[name] = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL,
                                               stdout=log, stderr=subprocess.STDOUT,
@@ -210,9 +226,12 @@ def latency_stats(joint_states: np.ndarray, commands: np.ndarray) -> Dict[str, o
 
 def run_config(rate: float, executor: str, duration: float, warmup: float, domain_id: int,
                startup_timeout: float = 30.0, start=None, home: Path = None,
-               what: str = 'bench', make_probe=None) -> Dict[str, object]:
+               what: str = 'bench', make_probe=None,
+               tick_mode: str = 'timer') -> Dict[str, object]:
     """
     Start the nodes at ``rate`` with ``executor``, measure ``duration`` s, stop them.
+
+    ``tick_mode`` is the controller's parameter of that name (``timer`` or ``arrival``).
 
     ``start(namespace, rate, env, home)`` -> {name: Popen} replaces the three nodes by other
     processes that publish ``joint_states`` and ``voltage_command`` (``ros_floor``), in
@@ -228,11 +247,14 @@ def run_config(rate: float, executor: str, duration: float, warmup: float, domai
     saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-    children = (start or _start_nodes)(namespace, rate, env, home)
+    children = (start(namespace, rate, env, home) if start is not None
+                else _start_nodes(namespace, rate, env, home, tick_mode))
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
     probe = None
     result = {'rate_hz': rate, 'executor': executor, 'duration_s': duration}
+    if start is None:
+        result['tick_mode'] = tick_mode
     try:
         probe = (make_probe or Probe)(context, namespace)
         # Both topics seen by the probe itself: under load its discovery of one writer can
@@ -284,6 +306,8 @@ def _goals(row: Dict[str, object]) -> List[Dict[str, object]]:
         return []
     label = f'{rate:g} Hz' if rate < 1000 else f'{rate / 1000:g} kHz'
     label = f'{label}, {row["executor"]} executor'
+    if row.get('tick_mode', 'timer') != 'timer':
+        label = f'{label}, tick_mode {row["tick_mode"]}'
     floor = row.get('floor', {})
     broken = row.get('error') or floor.get('error')
     if broken:
@@ -326,24 +350,31 @@ def node_cost(calls: int, domain_id: int) -> Dict[str, object]:
 
 
 def run(rates=RATES, executors=EXECUTORS, duration: float = 10.0, warmup: float = 2.0,
-        domain_id: int = None, floor: bool = True,
-        node_cost_calls: int = 5000) -> Dict[str, object]:
+        domain_id: int = None, floor: bool = True, node_cost_calls: int = 5000,
+        tick_modes=None) -> Dict[str, object]:
     """
-    Run every (rate, executor) configuration, then its bare-rclpy floor; return rows, goals.
+    Run every (rate, executor, tick mode) configuration and the floor; return rows, goals.
 
-    The floor (``ros_floor``) runs right after the nodes of the same configuration have
-    stopped, so the two never share the cores. ``node_cost`` times our own callbacks alone
-    first (0 calls: skipped).
+    ``tick_modes`` maps an executor to the controller tick modes run with it (default
+    ``TICK_MODES``). The floor (``ros_floor``) of a rate and executor runs right after the
+    nodes' first configuration with them has stopped, so the two never share the cores; the
+    other tick modes of that rate and executor are compared with the same floor.
+    ``node_cost`` times our own callbacks alone first (0 calls: skipped).
     """
     from benchmarks import ros_floor
+    modes = tick_modes or TICK_MODES
     base = domain_id if domain_id is not None else 60 + os.getpid() % 40
     cost = node_cost(node_cost_calls, base) if node_cost_calls else None
     rows = []
-    for i, (rate, executor) in enumerate((r, e) for r in rates for e in executors):
-        row = run_config(float(rate), executor, duration, warmup, base + i % 2)
+    configs = [(r, e, m) for r in rates for e in executors for m in modes.get(e, ('timer',))]
+    floors = {}
+    for i, (rate, executor, mode) in enumerate(configs):
+        row = run_config(float(rate), executor, duration, warmup, base + i % 2, tick_mode=mode)
         if floor:
-            row['floor'] = ros_floor.run_config(float(rate), executor, duration, warmup,
-                                                base + i % 2)
+            if (rate, executor) not in floors:
+                floors[rate, executor] = ros_floor.run_config(float(rate), executor, duration,
+                                                              warmup, base + i % 2)
+            row['floor'] = floors[rate, executor]
             if 'error' not in row and 'error' not in row['floor']:
                 row['vs_floor'] = ros_floor.vs_floor(row, row['floor'])
         rows.append(row)

@@ -74,9 +74,15 @@ def test_simulation_parts(quick_results):
 
 def test_ros_loop_row(quick_results):
     ros = quick_results[0]['ros_loop']
-    (row,) = ros['rows']
+    row, arrival = ros['rows']
     assert 'error' not in row, row
     assert row['rate_hz'] == 200.0 and row['executor'] == 'single'
+    assert (row['tick_mode'], arrival['tick_mode']) == ('timer', 'arrival')
+    # The controller stepping on arrival closed the loop too, compared with the same floor.
+    assert 'error' not in arrival, arrival
+    assert arrival['latency_ms']['samples'] > 0 and arrival['controller']['samples'] > 10
+    assert arrival['floor'] == row['floor'] and set(arrival['vs_floor']) == set(row['vs_floor'])
+    assert '| 200 Hz | single, tick_mode arrival |' in quick_results[1]
     assert row['driver']['samples'] > 10 and row['controller']['samples'] > 10
     assert row['driver']['achieved_rate_hz'] > 0.0
     assert row['latency_ms']['samples'] > 0 and row['latency_ms']['median'] > 0.0

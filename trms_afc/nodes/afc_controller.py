@@ -148,7 +148,7 @@ class AfcController(Node):
         self._timer_period_ns = self._tick_timer.timer_period_ns
         self._arm_tick_timer()
         self.create_timer(DIAGNOSTICS_PERIOD, g(self._on_diagnostics_tick))
-        # One step of a scratch controller loads the compiled kernels (numba, half a second)
+        # One step of a scratch controller loads the compiled kernels (numba, 0.15 s)
         # now, while discovery goes on, not at the first joint state.
         self._make_controller().step(0.0, 0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), self.period)
         self.get_logger().info(

@@ -46,7 +46,7 @@ class ReferenceGenerator(Node):
                                           on_change=self._on_parameters,
                                           argv=start_arguments(node_kwargs))
         # The publisher first: its discovery goes on while the first kernel call below
-        # loads numba (half a second).
+        # loads numba's numpy support and the cached kernels (0.15 s).
         self._pub = messages.create_publisher(self, JointState, 'reference')
         self.axes = {}
         for axis in interfaces.JOINT_NAMES:
