@@ -8,6 +8,7 @@ every metric must be equal, bit for bit.
 """
 
 from dataclasses import replace
+import inspect
 import os
 from pathlib import Path
 import subprocess
@@ -97,7 +98,6 @@ def test_a_node_process_loads_its_kernels_without_scipy_linalg():
 def test_no_kernel_calls_what_the_blas_probe_chooses_for():
     # Without the probe numba multiplies np.correlate and np.convolve by a loop, not by BLAS:
     # a kernel calling them would compute differently in each process (jit._load_numpy_support).
-    import inspect
     from trms_afc.tools import warm_up  # noqa: F401 (imports every module with kernels)
     sources = {k.__name__: inspect.getsource(getattr(k, 'py_func', k)) for k in jit.KERNELS}
     assert len(sources) > 20
