@@ -48,6 +48,8 @@ class ReferenceGenerator(Node):
         # The publisher first: its discovery goes on while the first kernel call below
         # loads numba's numpy support and the cached kernels (0.15 s).
         self._pub = messages.create_publisher(self, JointState, 'reference')
+        self._msg = messages.joint_state(self.get_clock().now().to_msg(), (0.0, 0.0),
+                                         (0.0, 0.0), (0.0, 0.0))
         self.axes = {}
         for axis in interfaces.JOINT_NAMES:
             spec = reference_parameters.reference_spec(self.params, axis)
@@ -81,10 +83,10 @@ class ReferenceGenerator(Node):
         return time.monotonic() - self._start
 
     def _on_tick(self) -> None:
-        samples = self.sample(time.monotonic())
-        self._pub.publish(messages.joint_state(
-            self.get_clock().now().to_msg(), [s[0] for s in samples], [s[1] for s in samples],
-            [s[2] for s in samples]))
+        pitch, yaw = self.sample(time.monotonic())   # in the order of JOINT_NAMES
+        self._pub.publish(messages.write_joint_state(
+            self._msg, self.get_clock().now().nanoseconds, (pitch[0], yaw[0]),
+            (pitch[1], yaw[1]), (pitch[2], yaw[2])))
 
     def _on_restart(self, request, response):
         self._start = time.monotonic()

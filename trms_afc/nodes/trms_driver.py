@@ -63,6 +63,9 @@ class TrmsDriver(Node):
                                ThrottledLog(self.get_logger()),
                                on_state_change=self._publish_diagnostics)
         self._joint_pub = messages.create_publisher(self, JointState, 'joint_states')
+        # Written in place and published every tick (messages.write_joint_state).
+        self._joint_msg = messages.joint_state(self.get_clock().now().to_msg(), (0.0, 0.0),
+                                               (0.0, 0.0), (0.0, 0.0))
         self._wind_pub = messages.create_publisher(self, Float64, 'wind_speed')
         self._disturbance_pub = messages.create_publisher(self, Float64MultiArray, 'disturbance')
         self._diagnostics_pub = messages.create_publisher(
@@ -115,12 +118,12 @@ class TrmsDriver(Node):
     def _on_tick(self, now: float = None) -> None:
         # Stamped when the tick starts, i.e. when the rig is read, not when the publish
         # happens after the write: an identification needs the sample's own time.
-        stamp = self.get_clock().now().to_msg()
+        stamp_ns = self.get_clock().now().nanoseconds
         reading = self.core.tick(now)
         if reading is not None:
             # effort: the voltages written to the rig this tick, after every safety rule.
-            self._joint_pub.publish(messages.joint_state(
-                stamp, (reading.pitch, reading.yaw),
+            self._joint_pub.publish(messages.write_joint_state(
+                self._joint_msg, stamp_ns, (reading.pitch, reading.yaw),
                 (reading.pitch_rate, reading.yaw_rate), self.core.applied))
 
     def _on_voltage_command(self, msg: Float64MultiArray) -> None:

@@ -58,6 +58,24 @@ def joint_state(stamp, position: Sequence[float], velocity: Sequence[float],
     return msg
 
 
+def write_joint_state(msg: JointState, stamp_ns: int, position: Sequence[float],
+                      velocity: Sequence[float], effort: Sequence[float]) -> JointState:
+    """
+    Overwrite a JointState of ``joint_state`` in place with a sample of [pitch, yaw]; return it.
+
+    For a message published every tick: a new JointState (its header, time and arrays) costs
+    about 20 us in rclpy, writing into the one built at start a few. ``stamp_ns``: ROS time
+    [ns]. The publish serialises the message, so it can be written again right after.
+    """
+    stamp = msg.header.stamp
+    stamp.sec, stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    for values, array in ((position, msg.position), (velocity, msg.velocity),
+                          (effort, msg.effort)):
+        array[0] = values[0]
+        array[1] = values[1]
+    return msg
+
+
 def axes(msg: JointState):
     """Parse a JointState: ({axis: (pos, vel, eff)}, '') or (None, why)."""
     return interfaces.parse_axes(msg.name, msg.position, msg.velocity, msg.effort)
