@@ -140,10 +140,12 @@ class RateEstimator:
 
     def update(self, angle, dt: float):
         """Feed one angle sample taken ``dt`` [s] after the previous one; return the rate."""
-        if self.lanes is None and np.ndim(angle) > 0:     # lanes given by the first sample
-            self.__init__(self.cutoff_hz, lanes=np.size(angle))
         if self.lanes is None:
-            return rate_step(self.values, 0, float(angle), float(dt), self.time_constants[0])
+            # A float is one rig (the driver's every tick: np.ndim costs more than the step).
+            if isinstance(angle, float) or np.ndim(angle) == 0:
+                return rate_step(self.values, 0, float(angle), float(dt),
+                                 self.time_constants[0])
+            self.__init__(self.cutoff_hz, lanes=np.size(angle))   # lanes from the first sample
         return rate_lanes(self.values, np.asarray(angle, dtype=float), float(dt),
                           self.time_constants)
 
