@@ -44,7 +44,9 @@ LIMITS = {
         'ms) after a joint state arrives, on its own timer, so its latency is that of the '
         'floor plus that lead and one step (stepping on arrival, tick_mode arrival, removes '
         'the lead: its rows); the driver also runs the plant, the safety rules '
-        'and its diagnostics. The events executor is the better one here; composing the '
+        'and its diagnostics, in a loop thread that the executor and the middleware '
+        'threads of its process can delay (loop_priority 10, SCHED_FIFO: its rows). The '
+        'events executor is the better one here; composing the '
         'nodes in one process or C++ nodes would move the rest.'),
     'start-up': (
         'Each process imports rclpy, numpy and numba (about 0.4 s) and loads numba at its '

@@ -30,10 +30,12 @@ Method:
   stamp to the publish, the delivery of the joint state, the age of the sample when the
   controller's timer fires (its timer is phase-locked to the arrivals, ``phase_lead``
   after them: 0.2 ms by default), the controller step, and the delivery of the command.
-* **Tick mode**: rows marked ``tick_mode arrival`` run the controller with that parameter:
-  it steps in the joint state's callback, so the latency has no lead and no timer in it.
-  The default stays ``timer`` (issue 12); the arrival rows use the floor of their rate and
-  executor measured for the timer row.
+* **Settings**: a row marked with a parameter runs that node with it, the others at their
+  defaults. ``tick_mode arrival``: the controller steps in the joint state's callback, so
+  the latency has no lead and no timer in it (the default stays ``timer``, issue 12).
+  ``loop_priority 10``: the driver's rig loop thread runs ``SCHED_FIFO`` 10 (an opt-in of
+  a rig PC; the default 0 is normal scheduling, docs/safety.md says why). These rows use
+  the floor of their rate and executor measured for the row at the defaults.
 * **CPU per node**: utime + stime of each node process from /proc/<pid>/stat over the
   measurement window, divided by the window's wall time (100 % = one core).
 """
@@ -57,9 +59,11 @@ NODES = (('trms_driver', 'trms_driver'), ('afc_controller', 'afc_controller'),
          ('reference_generator', 'reference_generator'))
 RATES = (200.0, 500.0, 1000.0)
 EXECUTORS = ('single', 'events')
-# The controller's tick_mode measured with each executor: the default, a timer locked to the
-# joint states, with both; stepping on each arrival with the events executor as well.
-TICK_MODES = {'single': ('timer',), 'events': ('timer', 'arrival')}
+# The node settings measured with each executor besides the defaults ({}): the controller
+# stepping on each arrival, the driver's loop at SCHED_FIFO (both opt-ins).
+SETTINGS = {'single': ({},),
+            'events': ({}, {'tick_mode': 'arrival'}, {'loop_priority': 10})}
+SETTING_NODE = {'tick_mode': 'afc_controller', 'loop_priority': 'trms_driver'}
 # Goals of issue 12, at 500 Hz and 1 kHz.
 GOAL_RATE = 1000.0        # the rate of the CPU goal
 GOAL_WITHIN = 0.999       # share of driver periods within +/-0.5 ms
@@ -89,22 +93,28 @@ def _environment(domain_id: int, home: Path, executor: str) -> Dict[str, str]:
     return env
 
 
+def settings_label(settings: Dict[str, object]) -> str:
+    """Name node settings as a row shows them: 'tick_mode arrival', ... ('' for none)."""
+    return ', '.join(f'{name} {value}' for name, value in settings.items())
+
+
 def config_label(row: Dict[str, object]) -> str:
-    """Name a row's configuration: its executor, and the controller's tick_mode if not timer."""
-    mode = row.get('tick_mode', 'timer')
-    return row['executor'] + ('' if mode == 'timer' else f', tick_mode {mode}')
+    """Name a row's configuration: its executor, and its settings if any."""
+    settings = settings_label(row.get('settings', {}))
+    return row['executor'] + (f', {settings}' if settings else '')
 
 
 def _start_nodes(namespace: str, rate: float, env, log_dir: Path,
-                 tick_mode: str = 'timer') -> Dict[str, subprocess.Popen]:
+                 settings: Dict[str, object] = None) -> Dict[str, subprocess.Popen]:
     children = {}
     for name, module in NODES:
         cmd = [sys.executable, '-m', f'trms_afc.nodes.{module}', '--ros-args', '-r',
                f'__ns:={namespace}']
         if name in ('trms_driver', 'afc_controller'):
             cmd += ['-p', f'rate_hz:={rate:.1f}']
-        if name == 'afc_controller':
-            cmd += ['-p', f'tick_mode:={tick_mode}']
+        for key, value in (settings or {}).items():
+            if SETTING_NODE[key] == name:
+                cmd += ['-p', f'{key}:={value}']
         with open(log_dir / f'{name}.log', 'wb') as log:
             children[name] = subprocess.Popen(cmd, env=env, stdin=subprocess.DEVNULL,
                                               stdout=log, stderr=subprocess.STDOUT,
@@ -227,11 +237,11 @@ def latency_stats(joint_states: np.ndarray, commands: np.ndarray) -> Dict[str, o
 def run_config(rate: float, executor: str, duration: float, warmup: float, domain_id: int,
                startup_timeout: float = 30.0, start=None, home: Path = None,
                what: str = 'bench', make_probe=None,
-               tick_mode: str = 'timer') -> Dict[str, object]:
+               settings: Dict[str, object] = None) -> Dict[str, object]:
     """
     Start the nodes at ``rate`` with ``executor``, measure ``duration`` s, stop them.
 
-    ``tick_mode`` is the controller's parameter of that name (``timer`` or ``arrival``).
+    ``settings`` maps a parameter of ``SETTING_NODE`` to the value its node starts with.
 
     ``start(namespace, rate, env, home)`` -> {name: Popen} replaces the three nodes by other
     processes that publish ``joint_states`` and ``voltage_command`` (``ros_floor``), in
@@ -248,13 +258,13 @@ def run_config(rate: float, executor: str, duration: float, warmup: float, domai
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
     children = (start(namespace, rate, env, home) if start is not None
-                else _start_nodes(namespace, rate, env, home, tick_mode))
+                else _start_nodes(namespace, rate, env, home, settings))
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
     probe = None
     result = {'rate_hz': rate, 'executor': executor, 'duration_s': duration}
     if start is None:
-        result['tick_mode'] = tick_mode
+        result['settings'] = dict(settings or {})
     try:
         probe = (make_probe or Probe)(context, namespace)
         # Both topics seen by the probe itself: under load its discovery of one writer can
@@ -306,8 +316,8 @@ def _goals(row: Dict[str, object]) -> List[Dict[str, object]]:
         return []
     label = f'{rate:g} Hz' if rate < 1000 else f'{rate / 1000:g} kHz'
     label = f'{label}, {row["executor"]} executor'
-    if row.get('tick_mode', 'timer') != 'timer':
-        label = f'{label}, tick_mode {row["tick_mode"]}'
+    if row.get('settings'):
+        label = f'{label}, {settings_label(row["settings"])}'
     floor = row.get('floor', {})
     broken = row.get('error') or floor.get('error')
     if broken:
@@ -351,25 +361,26 @@ def node_cost(calls: int, domain_id: int) -> Dict[str, object]:
 
 def run(rates=RATES, executors=EXECUTORS, duration: float = 10.0, warmup: float = 2.0,
         domain_id: int = None, floor: bool = True, node_cost_calls: int = 5000,
-        tick_modes=None) -> Dict[str, object]:
+        settings=None) -> Dict[str, object]:
     """
-    Run every (rate, executor, tick mode) configuration and the floor; return rows, goals.
+    Run every (rate, executor, settings) configuration and the floor; return rows, goals.
 
-    ``tick_modes`` maps an executor to the controller tick modes run with it (default
-    ``TICK_MODES``). The floor (``ros_floor``) of a rate and executor runs right after the
-    nodes' first configuration with them has stopped, so the two never share the cores; the
-    other tick modes of that rate and executor are compared with the same floor.
+    ``settings`` maps an executor to the node settings run with it (default ``SETTINGS``).
+    The floor (``ros_floor``) of a rate and executor runs right after the nodes' first
+    configuration with them has stopped, so the two never share the cores; the other
+    settings of that rate and executor are compared with the same floor.
     ``node_cost`` times our own callbacks alone first (0 calls: skipped).
     """
     from benchmarks import ros_floor
-    modes = tick_modes or TICK_MODES
+    variants = settings or SETTINGS
     base = domain_id if domain_id is not None else 60 + os.getpid() % 40
     cost = node_cost(node_cost_calls, base) if node_cost_calls else None
     rows = []
-    configs = [(r, e, m) for r in rates for e in executors for m in modes.get(e, ('timer',))]
+    configs = [(r, e, v) for r in rates for e in executors for v in variants.get(e, ({},))]
     floors = {}
-    for i, (rate, executor, mode) in enumerate(configs):
-        row = run_config(float(rate), executor, duration, warmup, base + i % 2, tick_mode=mode)
+    for i, (rate, executor, chosen) in enumerate(configs):
+        row = run_config(float(rate), executor, duration, warmup, base + i % 2,
+                         settings=chosen)
         if floor:
             if (rate, executor) not in floors:
                 floors[rate, executor] = ros_floor.run_config(float(rate), executor, duration,

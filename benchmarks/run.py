@@ -61,7 +61,7 @@ QUICK = {
     'simulation': {'duration': 0.3, 'lanes': 4, 'batch_duration': 0.3, 'workers': (1,),
                    'repeats': 1},
     'ros': {'rates': (200.0,), 'executors': ('single',), 'duration': 1.0, 'warmup': 0.3,
-            'node_cost_calls': 50, 'tick_modes': {'single': ('timer', 'arrival')}},
+            'node_cost_calls': 50, 'settings': {'single': ({}, {'tick_mode': 'arrival'})}},
     'tracking': {'duration': 0.3, 'workers': 1},
     'profile': {'steps': 50, 'duration': 0.2, 'lanes': 4, 'batch_duration': 0.1},
     'startup': {'repeats': 1, 'variants': ('launcher',), 'targets': ('all',)},

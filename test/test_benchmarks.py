@@ -77,7 +77,7 @@ def test_ros_loop_row(quick_results):
     row, arrival = ros['rows']
     assert 'error' not in row, row
     assert row['rate_hz'] == 200.0 and row['executor'] == 'single'
-    assert (row['tick_mode'], arrival['tick_mode']) == ('timer', 'arrival')
+    assert (row['settings'], arrival['settings']) == ({}, {'tick_mode': 'arrival'})
     # The controller stepping on arrival closed the loop too, compared with the same floor.
     assert 'error' not in arrival, arrival
     assert arrival['latency_ms']['samples'] > 0 and arrival['controller']['samples'] > 10
