@@ -40,6 +40,7 @@ Method:
   measurement window, divided by the window's wall time (100 % = one core).
 """
 
+import argparse
 import json
 import os
 from pathlib import Path
@@ -63,7 +64,8 @@ EXECUTORS = ('single', 'events')
 # stepping on each arrival, the driver's loop at SCHED_FIFO (both opt-ins).
 SETTINGS = {'single': ({},),
             'events': ({}, {'tick_mode': 'arrival'}, {'loop_priority': 10})}
-SETTING_NODE = {'tick_mode': 'afc_controller', 'loop_priority': 'trms_driver'}
+SETTING_NODE = {'tick_mode': 'afc_controller', 'phase_lead': 'afc_controller',
+                'loop_priority': 'trms_driver'}
 # Goals of issue 12, at 500 Hz and 1 kHz.
 GOAL_RATE = 1000.0        # the rate of the CPU goal
 GOAL_WITHIN = 0.999       # share of driver periods within +/-0.5 ms
@@ -393,3 +395,38 @@ def run(rates=RATES, executors=EXECUTORS, duration: float = 10.0, warmup: float 
     return {'method': __doc__.split('Method:', 1)[1].strip(),
             'floor_method': ros_floor.__doc__.strip(), 'rows': rows, 'goals': goals,
             'node_cost': cost}
+
+
+def _setting(text: str):
+    """Parse NAME=VALUE of the command line (a parameter of ``SETTING_NODE``)."""
+    name, sep, value = text.partition('=')
+    if not sep or name not in SETTING_NODE:
+        raise argparse.ArgumentTypeError(
+            f'expected NAME=VALUE with NAME one of {sorted(SETTING_NODE)}, got {text!r}')
+    return name, value
+
+
+def main(argv=None) -> int:
+    """Measure one configuration without its floor: ``python -m benchmarks.ros_loop``."""
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument('--rate', type=float, default=1000.0, help='[Hz]')
+    parser.add_argument('--executor', choices=EXECUTORS, default='events')
+    parser.add_argument('--set', type=_setting, action='append', default=[],
+                        metavar='NAME=VALUE', help='a node setting (repeatable)')
+    parser.add_argument('--duration', type=float, default=10.0, help='[s]')
+    args = parser.parse_args(argv)
+    row = run_config(args.rate, args.executor, args.duration, 2.0, 60 + os.getpid() % 40,
+                     settings=dict(args.set))
+    if 'error' in row:
+        print(f'{config_label(row)}: {row["error"]}')
+        return 1
+    d, lat = row['driver'], row['latency_ms']
+    print(f'{args.rate:g} Hz, {config_label(row)}: driver periods within +/-0.5 ms '
+          f'{100 * d["within_0_5ms"]:.2f} %, skipped ticks {d["skipped_ticks"]}, latency p50 / '
+          f'p99 {lat["median"]:.3f} / {lat["p99"]:.3f} ms, CPU ' + ', '.join(
+              f'{name} {cpu:.0f} %' for name, cpu in row['cpu_percent'].items()))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
