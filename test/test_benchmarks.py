@@ -18,7 +18,8 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from benchmarks import run as bench_run  # noqa: E402  (after the path fix-up above)
+from benchmarks import ros_loop  # noqa: E402  (after the path fix-up above)
+from benchmarks import run as bench_run  # noqa: E402
 
 
 def _check_goals(section):
@@ -148,3 +149,13 @@ def test_the_robustness_benchmark_runs(tmp_path, ros_env):
     assert doc['bad_applied_voltages'] == 0 and doc['driver_alive_to_the_end']
     assert '| what was sent (from another process) | sent | joint_states during (by stamp) |' \
         in done.stdout
+
+
+def test_ros_loop_measures_one_configuration(capsys):
+    assert ros_loop.main(['--rate', '200', '--executor', 'single', '--duration', '1',
+                          '--set', 'tick_mode=arrival']) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith('200 Hz, single, tick_mode arrival: driver periods within')
+    with pytest.raises(SystemExit):
+        ros_loop.main(['--set', 'rate_hz=5'])     # not a setting the benchmark knows
+    assert 'one of' in capsys.readouterr().err
