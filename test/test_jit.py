@@ -95,9 +95,24 @@ def test_a_node_process_loads_its_kernels_without_scipy_linalg():
     assert done.stdout.split() == ['False', '2.0']
 
 
+def test_numba_loads_without_coverage_unless_coverage_runs():
+    # jit hides coverage while numba imports (a tenth of a warm node's start): a node process
+    # never imports it, and numba still reports compiled lines when coverage was there first.
+    done = []
+    for first in ('', 'import coverage; '):
+        code = (first + 'import sys; from trms_afc.base import jit; '
+                'from numba.misc import coverage_support as c; '
+                'print("coverage" in sys.modules, c.coverage_available)')
+        run = subprocess.run([sys.executable, '-c', code], env=dict(os.environ),
+                             capture_output=True, text=True, timeout=120)
+        assert run.returncode == 0, run.stderr[-3000:]
+        done.append(run.stdout.split())
+    assert done == [['False', 'False'], ['True', 'True']]
+
+
 def test_no_kernel_calls_what_the_blas_probe_chooses_for():
     # Without the probe numba multiplies np.correlate and np.convolve by a loop, not by BLAS:
-    # a kernel calling them would compute differently in each process (jit._load_numpy_support).
+    # a kernel calling them would compute differently in each process (jit.import_hiding).
     from trms_afc.tools import warm_up  # noqa: F401 (imports every module with kernels)
     sources = {k.__name__: inspect.getsource(getattr(k, 'py_func', k)) for k in jit.KERNELS}
     assert len(sources) > 20

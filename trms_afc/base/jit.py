@@ -74,30 +74,35 @@ def cache_dir() -> Path:
 # Every kernel made so far, in the order of definition (``warm_up`` checks it reached them).
 KERNELS = []
 
+
+def import_hiding(module: str, hidden):
+    """
+    Import ``module`` while the modules named in ``hidden`` cannot be imported.
+
+    A name already imported is left alone (hiding it then saves nothing). The hidden names
+    import normally again afterwards.
+    """
+    hide = [name for name in hidden if name not in sys.modules]
+    for name in hide:
+        sys.modules[name] = None     # an import of it raises ImportError
+    try:
+        return importlib.import_module(module)
+    finally:
+        for name in hide:
+            del sys.modules[name]
+
+
 if ENABLED:
     # Numba reads its cache location once, at import: set it first, unless the user did.
     os.environ.setdefault('NUMBA_CACHE_DIR', str(cache_dir()))
-    import numba
-
-    def _load_numpy_support() -> None:
-        """
-        Import numba's numpy support now, without its probe for BLAS.
-
-        ``numba.np.arraymath`` looks for BLAS by importing scipy.linalg, 0.15-0.18 s of each
-        warm process's start here, only to choose how np.correlate and np.convolve multiply,
-        which no kernel calls (``test_jit`` checks). So scipy.linalg is hidden while it loads.
-        np.dot and np.linalg look for BLAS themselves when they compile, and still find it.
-        """
-        if 'scipy.linalg' in sys.modules:     # then the probe costs nothing
-            importlib.import_module('numba.np.arraymath')
-            return
-        sys.modules['scipy.linalg'] = None   # an import of it raises ImportError
-        try:
-            importlib.import_module('numba.np.arraymath')
-        finally:
-            del sys.modules['scipy.linalg']
-
-    _load_numpy_support()
+    # numba imports coverage (0.06-0.12 s of a warm node's start here; colcon-core brings
+    # it, through pytest-cov) only to report compiled lines when coverage runs: coverage is
+    # then imported already, and is not hidden.
+    numba = import_hiding('numba', ('coverage',))
+    # numba.np.arraymath looks for BLAS by importing scipy.linalg (0.15-0.18 s of a warm
+    # start), only to choose how np.correlate and np.convolve multiply, which no kernel
+    # calls (test_jit checks). np.dot and np.linalg look for BLAS when they compile.
+    import_hiding('numba.np.arraymath', ('scipy.linalg',))
 
     def kernel(function):
         """Compile ``function`` with numba (cached on disk); the same source either way."""
