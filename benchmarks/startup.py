@@ -25,8 +25,9 @@ Method:
 * **Cold / warm**: each repeat of a target starts once with a new, empty
   ``PYTHONPYCACHEPREFIX`` and ``NUMBA_CACHE_DIR`` (every Python module compiled from source
   and every kernel compiled by numba, as on the first run after a checkout; the OS page
-  cache cannot be dropped without root), then again with the same two (bytecode and machine
-  code cached: warm). Median and best over ``repeats``.
+  cache cannot be dropped without root; a cold start may take up to ``COLD_TIMEOUT_S``),
+  then again with the same two (bytecode and machine code cached: warm). Median and best
+  over ``repeats``.
 * **Discovery variants** (``VARIANTS``), each a Fast DDS XML profile given to every process
   by FASTRTPS_DEFAULT_PROFILES_FILE / FASTDDS_DEFAULT_PROFILES_FILE: ``launcher``, the
   package's ``config/fastdds_discovery.xml`` that ``trms_bringup`` gives its nodes (50
@@ -54,6 +55,9 @@ TARGETS = ('all', 'trms_driver', 'afc_controller', 'reference_generator')
 EXPECTED = {'all': ('joint_states', 'voltage_command'), 'trms_driver': ('joint_states',),
             'afc_controller': ('voltage_command',), 'reference_generator': ('reference',)}
 GOAL_S = 2.0              # warm, first joint state and first command (issue 12)
+# A cold start compiles every kernel in three processes at once: a minute on this 2-core
+# machine under load. Cut short, it would leave the warm start to compile the rest.
+COLD_TIMEOUT_S = 180.0
 PROBE_SETTLE_S = 0.3
 LOOK_PERIOD = 0.05        # [s] how often the probe reads the graph ('seen')
 PROFILE_ENV = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
@@ -240,8 +244,9 @@ def probe_main(config: Dict[str, object]) -> Dict[str, object]:
             for target in config['targets']:
                 cache = Path(tempfile.mkdtemp(prefix='pycache_', dir=folder))
                 for phase in ('cold', 'warm'):
+                    timeout = COLD_TIMEOUT_S if phase == 'cold' else config['timeout']
                     sample = _one_start(context, executor, target, index, cache, folder,
-                                        config['timeout'])
+                                        timeout)
                     sample.update(phase=phase, repeat=repeat)
                     samples.append(sample)
                     index += 1
@@ -309,7 +314,8 @@ def run(repeats: int = 3, variants=tuple(VARIANTS), targets=TARGETS, timeout: fl
         done = subprocess.run([sys.executable, '-m', 'benchmarks.startup', '--probe',
                                json.dumps(config), '--out', str(out_file)], cwd=REPO, env=env,
                               stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                              timeout=60 + repeats * len(targets) * 2 * (timeout + 15))
+                              timeout=60 + repeats * len(targets) * (
+                                  timeout + COLD_TIMEOUT_S + 30))
         entry = {'profile': VARIANTS[variant]}
         if done.returncode != 0 or not out_file.exists():
             entry['error'] = f'probe exited with {done.returncode}: {done.stderr[-2000:]}'

@@ -1,8 +1,13 @@
 """Tests of trms_afc.backends: the simulated rig and its real-time pacing."""
 
 import math
+import os
+import subprocess
+import sys
 
 import pytest
+
+from trms_afc.base import jit
 
 from trms_afc.schema.driver_parameters import make_backend
 from trms_afc.rig.sim_backend import Pacer
@@ -174,3 +179,42 @@ def test_reading_equality_ignores_stamp_and_seq():
     from trms_afc.rig.contract import Reading
     assert Reading(1.0, 2.0, 3.0, 4.0, stamp=5.0, seq=6) == Reading(1.0, 2.0, 3.0, 4.0)
     assert Reading(1.0, 2.0, 3.0, 4.0, stale=True) != Reading(1.0, 2.0, 3.0, 4.0)
+
+
+# In a fresh process: which kernels have machine code (and for how many signatures) once the
+# backend is open, and once a driver has ticked it with commands, wind, a gust and a jerk.
+_PRIMED = """
+import time
+from trms_afc.base import jit
+from trms_afc.physics.wind import Gust
+from trms_afc.physics.wind import Jerk
+from trms_afc.safety.driver_core import DriverCore
+from trms_afc.schema import driver_parameters
+values = {spec.name: spec.default for spec in driver_parameters.DRIVER_PARAMS}
+backend = driver_parameters.make_backend('sim', values)
+core = DriverCore(backend, driver_parameters.driver_settings(values), log=lambda *a: None)
+def loaded():
+    return {getattr(k, 'py_func', k).__qualname__: len(k.signatures) for k in jit.KERNELS}
+backend.open()
+after_open = loaded()
+print(backend.time, backend.status()['plant_steps'], backend.read().seq, backend.jerks)
+backend.set_wind_enabled(True)
+backend.add_gust(Gust(0.01, 1.0, 0.5))
+backend.add_jerk(Jerk(0.01))
+for k in range(60):
+    core.command(((-1) ** k * 3.0, 0.4))
+    time.sleep(0.002)
+    core.tick(time.monotonic())
+print(backend.status()['plant_steps'] > 60, backend.wind_speed > 0.0)
+print(sorted(name for name, n in loaded().items() if n > after_open[name]))
+"""
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: nothing is loaded')
+def test_open_loads_every_kernel_a_tick_reaches_and_changes_nothing():
+    # A kernel first called in a tick would compile there on the first run after a change
+    # (seconds): the driver would take its stalled loop as hung (SimBackend.prime).
+    done = subprocess.run([sys.executable, '-c', _PRIMED], env=dict(os.environ),
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.splitlines() == ['0.0 0 1 []', 'True True', '[]']

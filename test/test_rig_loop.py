@@ -2,6 +2,7 @@
 
 import os
 import sys
+import threading
 import time
 
 import pytest
@@ -20,6 +21,26 @@ def test_ticks_on_absolute_deadlines():
     span = stamps[-1] - stamps[0]
     assert len(stamps) - 1 + loop.skipped == pytest.approx(span / 0.005, abs=2)
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
+
+
+def test_the_time_before_start_is_no_stall():
+    # The driver builds its loop, then opens the backend (seconds when kernels compile):
+    # last_tick counts from start(), even before the thread's first tick.
+    release = threading.Event()
+
+    class HeldLoop(RigLoop):
+        def _set_scheduling(self):
+            release.wait(5.0)
+
+    loop = HeldLoop(0.01, lambda now: None)
+    time.sleep(0.2)
+    started = time.monotonic()
+    loop.start()
+    try:
+        assert loop.last_tick >= started
+    finally:
+        release.set()
+        assert loop.stop()
 
 
 def test_a_stall_skips_deadlines_instead_of_bursting():

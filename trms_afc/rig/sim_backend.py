@@ -9,6 +9,7 @@ longer than ``max_catch_up`` is not (the excess is dropped and counted) so that 
 pause cannot freeze the node in a burst of catch-up steps.
 """
 
+import copy
 import math
 import time
 from typing import Dict
@@ -101,10 +102,30 @@ class SimBackend:
         return self.wind.speed
 
     def open(self) -> None:
-        """Start with the motors at 0 V, armed."""
+        """Start with the motors at 0 V, armed, with every kernel of a tick loaded (``prime``)."""
+        self.prime()
         self.u = (0.0, 0.0)
         self.is_open = True
         self.armed = True
+
+    def prime(self) -> None:
+        """
+        Run once each kernel that a tick or a disturbance can reach, on a copy of this rig.
+
+        Numba loads a kernel's machine code at its first call, and compiles it there on the
+        first run after a change of the sources (seconds each on this 2-core machine): here,
+        before the driver's loop starts, instead of in its first ticks, where it would stall
+        the loop (the driver takes a loop without ticks for STALL_LIMIT as hung and exits).
+        """
+        scratch = copy.deepcopy(self)
+        scratch.is_open = True
+        scratch.write(0.5, 0.5)
+        scratch.set_wind_enabled(not scratch.wind_enabled)
+        scratch.add_gust(Gust(scratch.plant.t))
+        scratch.add_jerk(Jerk(scratch.plant.t, duration=0.01))
+        for _ in range(2):
+            scratch.advance(scratch.plant.dt)
+            scratch.read()
 
     def arm(self) -> None:
         """Allow writes to drive the motors (a simulation never disarms itself)."""

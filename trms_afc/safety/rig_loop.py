@@ -72,6 +72,8 @@ class RigLoop:
     def start(self) -> 'RigLoop':
         """Start the thread (lowering the GIL switch interval, see above); return self."""
         sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+        # The time since construction (a backend that opened slowly) is no stall of the loop.
+        self.last_tick = time.monotonic()
         self._thread.start()
         return self
 
