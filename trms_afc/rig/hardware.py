@@ -191,11 +191,24 @@ class HardwareBackend:
             return
         self.u = (0.0, 0.0)
         self.armed = False
+        self._prime()
         self._connect()
         self._opened_at = time.monotonic()
         self.is_open = True
         self.armed = True
         self.disarmed_because = ''
+
+    def _prime(self) -> None:
+        """
+        Load the kernels a write and a read reach, before the device is connected.
+
+        Their first call loads numba's machine code (compiles it, on the first run after a
+        change: seconds): not in the driver's first ticks (``SimBackend.prime``).
+        """
+        saturate(0.0, self.u_limit)
+        rate = RateEstimator(self._cutoff)
+        for dt in (0.0, 1e-3):
+            rate.update(0.0, dt)
 
     def close(self) -> None:
         """0 V on both motors, then release the device; idempotent."""

@@ -1,0 +1,64 @@
+"""Tests of trms_afc.rig.hardware: what every real-rig backend shares."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from trms_afc.base import jit
+
+# In a fresh process, on a device of nothing but counters (so that no simulation loads
+# kernels of its own): the kernels with machine code once the backend is open, and those
+# that writes and reads added after that (none: open loaded them).
+_PRIMED = """
+import time
+from trms_afc.base import jit
+from trms_afc.rig.hardware import HardwareBackend
+from trms_afc.rig.hardware import RawSample
+
+class Counters(HardwareBackend):
+    name = 'counters'
+    count = 0
+
+    def _connect(self):
+        self._set_encoders((2000, 2000), 16)
+
+    def _disconnect(self):
+        pass
+
+    def _sample(self):
+        self.count += 1
+        return RawSample((self.count, 2 * self.count), time.monotonic(), 1e-4)
+
+    def _apply(self, u_main, u_tail):
+        pass
+
+def loaded():
+    return {getattr(k, 'py_func', k).__qualname__: len(k.signatures) for k in jit.KERNELS}
+
+backend = Counters()
+before_open = loaded()
+backend.open()
+after_open = loaded()
+for k in range(20):
+    backend.write((-1) ** k * 9.0, 0.4)
+    reading = backend.read()
+    time.sleep(0.002)
+print(reading.seq, reading.pitch_rate > 0.0, backend.u)
+print(sorted(name for name, n in after_open.items() if n > before_open[name]))
+print(sorted(name for name, n in loaded().items() if n > after_open[name]))
+"""
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: nothing is loaded')
+def test_open_loads_every_kernel_a_read_or_write_reaches():
+    # Loaded (or, on the first run after a change, compiled) in the driver's first ticks,
+    # they would stall its loop (SimBackend.prime; HardwareBackend._prime).
+    done = subprocess.run([sys.executable, '-c', _PRIMED], env=dict(os.environ),
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    lines = done.stdout.splitlines()
+    assert lines[0] == '20 True (-2.5, 0.4)'   # the last write, clamped
+    assert lines[1] != '[]'            # open loaded something
+    assert lines[2] == '[]'            # and the rest found everything loaded
