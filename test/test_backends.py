@@ -8,7 +8,6 @@ import sys
 import pytest
 
 from trms_afc.base import jit
-
 from trms_afc.schema.driver_parameters import make_backend
 from trms_afc.rig.sim_backend import Pacer
 from trms_afc.rig.sim_backend import SimBackend
@@ -182,8 +181,10 @@ def test_reading_equality_ignores_stamp_and_seq():
 
 
 # In a fresh process: which kernels have machine code (and for how many signatures) once the
-# backend is open, and once a driver has ticked it with commands, wind, a gust and a jerk.
+# backend is open (with ideal sensing), and once a driver has ticked it with commands, wind,
+# a gust, a jerk and sensing switched to the encoder model.
 _PRIMED = """
+from dataclasses import replace
 import time
 from trms_afc.base import jit
 from trms_afc.physics.wind import Gust
@@ -191,6 +192,7 @@ from trms_afc.physics.wind import Jerk
 from trms_afc.safety.driver_core import DriverCore
 from trms_afc.schema import driver_parameters
 values = {spec.name: spec.default for spec in driver_parameters.DRIVER_PARAMS}
+values['sensing.ideal'] = True       # switched off live below
 backend = driver_parameters.make_backend('sim', values)
 core = DriverCore(backend, driver_parameters.driver_settings(values), log=lambda *a: None)
 def loaded():
@@ -198,6 +200,7 @@ def loaded():
 backend.open()
 after_open = loaded()
 print(backend.time, backend.status()['plant_steps'], backend.read().seq, backend.jerks)
+backend.set_sensing(replace(backend.sensor.params, ideal=False))
 backend.set_wind_enabled(True)
 backend.add_gust(Gust(0.01, 1.0, 0.5))
 backend.add_jerk(Jerk(0.01))

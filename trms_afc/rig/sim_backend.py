@@ -9,7 +9,7 @@ longer than ``max_catch_up`` is not (the excess is dropped and counted) so that 
 pause cannot freeze the node in a burst of catch-up steps.
 """
 
-import copy
+from dataclasses import replace
 import math
 import time
 from typing import Dict
@@ -110,17 +110,21 @@ class SimBackend:
 
     def prime(self) -> None:
         """
-        Run once each kernel that a tick or a disturbance can reach, on a copy of this rig.
+        Run once each kernel that a tick or a disturbance can reach, on a scratch rig.
 
         Numba loads a kernel's machine code at its first call, and compiles it there on the
         first run after a change of the sources (seconds each on this 2-core machine): here,
         before the driver's loop starts, instead of in its first ticks, where it would stall
         the loop (the driver takes a loop without ticks for STALL_LIMIT as hung and exits).
+        The scratch rig has this one's parameters; its sensing is not ideal, since ideal
+        sensing calls no kernel and may be switched off live.
         """
-        scratch = copy.deepcopy(self)
+        scratch = SimBackend(self.plant.params, self.plant.dt, self.wind.params,
+                             replace(self.sensor.params, ideal=False), self._seed,
+                             self.pacer.max_catch_up)
         scratch.is_open = True
         scratch.write(0.5, 0.5)
-        scratch.set_wind_enabled(not scratch.wind_enabled)
+        scratch.set_wind_enabled(True)
         scratch.add_gust(Gust(scratch.plant.t))
         scratch.add_jerk(Jerk(scratch.plant.t, duration=0.01))
         for _ in range(2):
