@@ -38,6 +38,18 @@ def test_a_command_reaches_the_rig_at_the_next_tick_and_the_newest_wins():
     assert core.applied[0] == pytest.approx(min(2.0, slew * (core._last_write - first_write)))
 
 
+def test_the_time_before_the_loop_begins_is_no_late_tick_and_no_stall():
+    # The node builds the core, then opens the backend (seconds when kernels compile).
+    for begin, late in ((False, 1), (True, 0)):
+        core, _ = _core()
+        time.sleep(0.2)
+        if begin:
+            core.begin()
+        core.tick(time.monotonic())
+        assert core.counters['late_ticks'] == late
+        assert core.backend.status()['stalls'] == late
+
+
 def test_a_tick_stamped_before_the_last_write_does_not_write_back_in_time():
     core, slew = _core()
     core.tick(time.monotonic())

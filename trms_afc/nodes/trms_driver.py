@@ -90,6 +90,7 @@ class TrmsDriver(Node):
         self.backend.open()
         atexit.register(self.halt, 'process exit')
         if run_loop:
+            self.core.begin()
             self.rig_loop.start()
         self.get_logger().info(
             f'{self.backend.capabilities().description}; {p["rate_hz"]:g} Hz, command_timeout '

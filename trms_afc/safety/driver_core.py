@@ -217,6 +217,16 @@ class DriverCore:
 
     # -- inputs ------------------------------------------------------------------------
 
+    def begin(self, now: float = None) -> None:
+        """
+        Tell the core its loop starts at ``now``: the first tick interval counts from here.
+
+        The time since the core was built (the backend's ``open``, seconds on a first run
+        after a change) is no late tick, and no wall time for the simulation to catch up.
+        """
+        with self.lock:
+            self.loop.restart(time.monotonic() if now is None else now)
+
     def tick(self, now: float = None) -> Optional[Reading]:
         """
         One rig-loop step: advance, read, check, write; return the reading to publish.

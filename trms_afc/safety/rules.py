@@ -463,6 +463,11 @@ class LoopStats:
         self._window_ticks = 0
         self._window_max = 0.0
 
+    def restart(self, now: float) -> None:
+        """Count the next tick interval and window from ``now`` (the loop starts)."""
+        self._last = now
+        self._window_start = now
+
     def tick(self, now: float) -> float:
         """Count a tick at ``now``; return the time since the previous one [s]."""
         elapsed = now - self._last
