@@ -244,7 +244,9 @@ def probe_main(config: Dict[str, object]) -> Dict[str, object]:
             for target in config['targets']:
                 cache = Path(tempfile.mkdtemp(prefix='pycache_', dir=folder))
                 for phase in ('cold', 'warm'):
-                    timeout = COLD_TIMEOUT_S if phase == 'cold' else config['timeout']
+                    timeout = config['timeout']
+                    if phase == 'cold':
+                        timeout = max(timeout, COLD_TIMEOUT_S)
                     sample = _one_start(context, executor, target, index, cache, folder,
                                         timeout)
                     sample.update(phase=phase, repeat=repeat)

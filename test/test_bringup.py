@@ -86,9 +86,9 @@ def test_single_process_run_reports_and_plots(ros_env, tmp_path, capsys):
     # Every trms topic is in the bag; the final report is trms_plot's on that bag.
     counts = _bag_counts(tmp_path / 'bag', ros_env.namespace)
     assert set(counts) == {t.name for t in recording.TOPICS}
-    # A stream, not a rate: one executor thread carries all four nodes here, and a slow
-    # 2-core machine delivers 200 of the driver's 1500 joint states to the recorder in 3 s
-    # (the benchmarks measure rates).
+    # A stream, not a rate: one executor thread carries all four nodes here, and the bag of
+    # a CI run on a slow 2-core machine held 200 joint states of 3 s at 500 Hz (the
+    # benchmarks measure rates).
     assert counts['joint_states'] > 100 and counts['diagnostics'] >= 2, counts
     assert plot.main([str(tmp_path / 'bag'), '-o', str(tmp_path / 'again.png')]) == 0
     again = capsys.readouterr().out

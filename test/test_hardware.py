@@ -59,6 +59,7 @@ def test_open_loads_every_kernel_a_read_or_write_reaches():
                           capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     lines = done.stdout.splitlines()
-    assert lines[0] == '20 True (-2.5, 0.4)'   # the last write, clamped
-    assert lines[1] != '[]'            # open loaded something
-    assert lines[2] == '[]'            # and the rest found everything loaded
+    assert lines[0] == '20 True (-2.5, 0.4)'
+    # Something to load (else the check below proves nothing), all of it at open.
+    assert lines[1] != '[]'
+    assert lines[2] == '[]'

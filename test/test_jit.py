@@ -15,6 +15,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from trms_afc.base import jit
 from trms_afc.physics.wind import Jerk
@@ -95,15 +96,18 @@ def test_a_node_process_loads_its_kernels_without_scipy_linalg():
     assert done.stdout.split() == ['False', '2.0']
 
 
+@pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: numba is not imported')
 def test_numba_loads_without_coverage_unless_coverage_runs():
     # jit hides coverage while numba imports (a tenth of a warm node's start): a node process
     # never imports it, and numba still reports compiled lines when coverage was there first.
+    # Not under a coverage run of these tests: coverage would start in the child too.
+    env = {k: v for k, v in os.environ.items() if not k.startswith(('COVERAGE_', 'COV_CORE_'))}
     done = []
     for first in ('', 'import coverage; '):
         code = (first + 'import sys; from trms_afc.base import jit; '
                 'from numba.misc import coverage_support as c; '
                 'print("coverage" in sys.modules, c.coverage_available)')
-        run = subprocess.run([sys.executable, '-c', code], env=dict(os.environ),
+        run = subprocess.run([sys.executable, '-c', code], env=env,
                              capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stderr[-3000:]
         done.append(run.stdout.split())

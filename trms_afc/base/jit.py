@@ -22,6 +22,8 @@ from pathlib import Path
 import shutil
 import sys
 import tempfile
+from types import ModuleType
+from typing import Sequence
 
 ENABLED = os.environ.get('TRMS_JIT', '1') != '0'
 PACKAGE = Path(__file__).resolve().parents[1]
@@ -75,7 +77,7 @@ def cache_dir() -> Path:
 KERNELS = []
 
 
-def import_hiding(module: str, hidden):
+def import_hiding(module: str, hidden: Sequence[str]) -> ModuleType:
     """
     Import ``module`` while the modules named in ``hidden`` cannot be imported.
 
