@@ -195,10 +195,8 @@ values = {spec.name: spec.default for spec in driver_parameters.DRIVER_PARAMS}
 values['sensing.ideal'] = True       # switched off live below
 backend = driver_parameters.make_backend('sim', values)
 core = DriverCore(backend, driver_parameters.driver_settings(values), log=lambda *a: None)
-def loaded():
-    return {getattr(k, 'py_func', k).__qualname__: len(k.signatures) for k in jit.KERNELS}
 backend.open()
-after_open = loaded()
+after_open = jit.loaded()
 print(backend.time, backend.status()['plant_steps'], backend.read().seq, backend.jerks)
 backend.set_sensing(replace(backend.sensor.params, ideal=False))
 backend.set_wind_enabled(True)
@@ -209,7 +207,7 @@ for k in range(60):
     time.sleep(0.002)
     core.tick(time.monotonic())
 print(backend.status()['plant_steps'] > 60, backend.wind_speed > 0.0)
-print(sorted(name for name, n in loaded().items() if n > after_open[name]))
+print(sorted(name for name, n in jit.loaded().items() if n > after_open[name]))
 """
 
 

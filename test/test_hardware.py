@@ -34,20 +34,18 @@ class Counters(HardwareBackend):
     def _apply(self, u_main, u_tail):
         pass
 
-def loaded():
-    return {getattr(k, 'py_func', k).__qualname__: len(k.signatures) for k in jit.KERNELS}
 
 backend = Counters()
-before_open = loaded()
+before_open = jit.loaded()
 backend.open()
-after_open = loaded()
+after_open = jit.loaded()
 for k in range(20):
     backend.write((-1) ** k * 9.0, 0.4)
     reading = backend.read()
     time.sleep(0.002)
 print(reading.seq, reading.pitch_rate > 0.0, backend.u)
 print(sorted(name for name, n in after_open.items() if n > before_open[name]))
-print(sorted(name for name, n in loaded().items() if n > after_open[name]))
+print(sorted(name for name, n in jit.loaded().items() if n > after_open[name]))
 """
 
 

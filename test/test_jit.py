@@ -58,6 +58,21 @@ def test_the_kernels_compile_here():
     assert 'numba' in jit.describe()
 
 
+def test_loaded_counts_the_signatures_a_kernel_has_machine_code_for():
+    @jit.kernel
+    def twice(x):
+        return 2.0 * x
+
+    try:
+        name = twice.py_func.__qualname__
+        assert jit.loaded()[name] == 0
+        twice(1.0)
+        twice(np.ones(2))
+        assert jit.loaded()[name] == 2
+    finally:
+        jit.KERNELS.remove(twice)
+
+
 def test_compiled_and_interpreted_kernels_agree_bit_for_bit(tmp_path):
     out = tmp_path / 'interpreted.npz'
     env = dict(os.environ, TRMS_JIT='0')

@@ -30,8 +30,7 @@ for module in pkgutil.walk_packages(trms_afc.__path__, 'trms_afc.'):
         importlib.import_module(module.name)
 warm_up.warm_up()
 print(len(jit.KERNELS))
-print(' '.join(getattr(k, 'py_func', k).__qualname__ for k in jit.KERNELS
-               if not jit.compiled(k)))
+print(' '.join(name for name, signatures in jit.loaded().items() if not signatures))
 """
 
 

@@ -23,6 +23,7 @@ import shutil
 import sys
 import tempfile
 from types import ModuleType
+from typing import Dict
 from typing import Sequence
 
 ENABLED = os.environ.get('TRMS_JIT', '1') != '0'
@@ -120,9 +121,10 @@ else:
         return function
 
 
-def compiled(function) -> bool:
-    """Tell whether a kernel has machine code for at least one signature (always, interpreted)."""
-    return not ENABLED or bool(function.signatures)
+def loaded() -> Dict[str, int]:
+    """Return, by qualified name, for how many signatures each kernel has machine code."""
+    return {getattr(k, 'py_func', k).__qualname__: len(k.signatures) if ENABLED else 1
+            for k in KERNELS}
 
 
 def describe() -> str:

@@ -36,8 +36,6 @@ import numpy as np
 from trms_afc.base.fields import check
 from trms_afc.base.fields import ranged
 from trms_afc.base.jit import kernel
-from trms_afc.base.lanes import lane_count
-from trms_afc.base.lanes import table as gains_table
 from trms_afc.control.axis import check_gains
 from trms_afc.control.axis import ControllerAxis
 from trms_afc.control.axis import inputs_ok
@@ -292,7 +290,11 @@ class AfcAxis(ControllerAxis):
     (N,), Theta of shape (25, N): lanes last, eps_hat of shape (N,)), same gains, same code.
     """
 
+    Gains = AfcAxisGains
     Terms = AxisTerms
+    PACK_ROWS = PACK_ROWS
+    GAINS_ROWS = slice(_P_GAINS, _P_TERMS)
+    TERMS_ROWS = slice(_P_TERMS, _P_U_LIMIT)
     U_ROW = TERM_NAMES.index('u')
     U_LIMIT_ROW = _P_U_LIMIT
     ADAPTING_ROW = _P_ADAPTING
@@ -302,20 +304,9 @@ class AfcAxis(ControllerAxis):
     one_kernel = staticmethod(afc_one)        # (35)-(55) for one rig
     lanes_kernel = staticmethod(afc_lanes)
 
-    def __init__(self, gains: AfcAxisGains = None, u_limit: float = U_LIMIT, lanes: int = None):
-        self.gains = gains or AfcAxisGains()
-        self.gains.validate()
-        self.lanes = lane_count(lanes)
-        n = self.lanes or 1
-        self._pack = np.zeros((PACK_ROWS, n))
+    def _bind_states(self) -> None:
         self._theta = self._pack[_P_THETA:_P_EPS]
         self._eps_hat = self._pack[_P_EPS]
-        self._gains = self._pack[_P_GAINS:_P_TERMS]
-        self._gains[:] = gains_table(self.gains, AFC_GAIN_COLUMNS, n)
-        self._terms = self._pack[_P_TERMS:_P_U_LIMIT]
-        self._new_estimator()
-        self.u_limit = u_limit
-        self.adapting = True
 
     def _new_estimator(self) -> None:
         pack = self._pack

@@ -15,22 +15,25 @@ import math
 import numpy as np
 
 from trms_afc.base.jit import kernel
+from trms_afc.base.lanes import lane_count
 from trms_afc.base.lanes import table as gains_table
+from trms_afc.physics.plant import U_LIMIT
 
 
 class ControllerAxis:
     """
     What the AFC and PID axes share.
 
-    A subclass sets ``lanes`` (None for one rig), ``Terms`` (the dataclass of its terms,
-    ``saturated`` last), ``U_ROW`` and ``_terms`` (the table its kernels write the terms to,
-    one row per field of ``Terms``), its kernels ``one_kernel`` (one rig) and
-    ``lanes_kernel``, its ``GAIN_COLUMNS`` and the ``ESTIMATOR_GAIN`` whose change restarts
-    its estimator (``_new_estimator``). In ``advance(angle, (r, r', r''), dt)`` a sample
-    with a non-finite input is not used (``inputs_ok``); the axis then holds its last
-    command (0 V before the first good sample) and its states untouched, and counts it in
-    ``rejected_inputs``. ``u`` and ``last`` read the table: the terms are made into a
-    ``Terms`` only when asked for.
+    A subclass sets ``Gains`` (the dataclass of its gains), ``Terms`` (the dataclass of its
+    terms, ``saturated`` last), the rows of its buffer (``PACK_ROWS``; ``GAINS_ROWS``,
+    ``TERMS_ROWS``: the table its kernels write the terms to, one row per field of ``Terms``;
+    ``U_ROW`` in it), its kernels ``one_kernel`` (one rig) and ``lanes_kernel``, its
+    ``GAIN_COLUMNS`` and the ``ESTIMATOR_GAIN`` whose change restarts its estimator
+    (``_new_estimator``); ``_bind_states`` names its states' rows. In ``advance(angle,
+    (r, r', r''), dt)`` a sample with a non-finite input is not used (``inputs_ok``); the
+    axis then holds its last command (0 V before the first good sample) and its states
+    untouched, and counts it in ``rejected_inputs``. ``u`` and ``last`` read the table: the
+    terms are made into a ``Terms`` only when asked for.
 
     Everything a kernel reads or writes (states, gains, terms and the settings ``u_limit``,
     ``adapting``, ``rejected_inputs``) lives in one float buffer ``_pack`` (rows, N), the
@@ -40,7 +43,10 @@ class ControllerAxis:
     The settings rows are read at column 0; the subclass names them (``*_ROW``).
     """
 
+    Gains = None
     Terms = None
+    PACK_ROWS = 0
+    GAINS_ROWS = TERMS_ROWS = slice(0, 0)
     U_ROW = 0
     U_LIMIT_ROW = ADAPTING_ROW = REJECTED_ROW = 0
     GAIN_COLUMNS = ()
@@ -52,6 +58,20 @@ class ControllerAxis:
     _gains = None
     gains = None
     lanes = None
+
+    def __init__(self, gains=None, u_limit: float = U_LIMIT, lanes: int = None):
+        self.gains = gains or self.Gains()
+        self.gains.validate()
+        self.lanes = lane_count(lanes)
+        n = self.lanes or 1
+        self._pack = np.zeros((self.PACK_ROWS, n))
+        self._gains = self._pack[self.GAINS_ROWS]
+        self._gains[:] = gains_table(self.gains, self.GAIN_COLUMNS, n)
+        self._terms = self._pack[self.TERMS_ROWS]
+        self._bind_states()
+        self._new_estimator()
+        self.u_limit = u_limit
+        self.adapting = True
 
     @property
     def pack(self) -> np.ndarray:
@@ -84,6 +104,9 @@ class ControllerAxis:
     @rejected_inputs.setter
     def rejected_inputs(self, value: int) -> None:
         self._pack[self.REJECTED_ROW] = float(value)
+
+    def _bind_states(self) -> None:
+        raise NotImplementedError
 
     def _new_estimator(self) -> None:
         raise NotImplementedError

@@ -10,13 +10,9 @@ Built with ``lanes=N`` an axis steps N independent copies on (N,) arrays (``trms
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from trms_afc.base.fields import check
 from trms_afc.base.fields import ranged
 from trms_afc.base.jit import kernel
-from trms_afc.base.lanes import lane_count
-from trms_afc.base.lanes import table as gains_table
 from trms_afc.control.axis import check_gains
 from trms_afc.control.axis import ControllerAxis
 from trms_afc.control.axis import inputs_ok
@@ -154,7 +150,11 @@ def pid_pair(pitch, rp0, rp1, rp2, yaw, ry0, ry1, ry2, dt, pack_pitch, pack_yaw)
 class PidAxis(ControllerAxis):
     """One PID axis: ``step(angle, (r, r', r''), dt)``; the step is the kernel ``_pid_lane``."""
 
+    Gains = PidAxisGains
     Terms = PidAxisTerms
+    PACK_ROWS = PACK_ROWS
+    GAINS_ROWS = slice(_P_GAINS, _P_TERMS)
+    TERMS_ROWS = slice(_P_TERMS, _P_U_LIMIT)
     U_ROW = TERM_NAMES.index('u')
     U_LIMIT_ROW = _P_U_LIMIT
     ADAPTING_ROW = _P_ADAPTING
@@ -166,19 +166,8 @@ class PidAxis(ControllerAxis):
     one_kernel = staticmethod(pid_one)
     lanes_kernel = staticmethod(pid_lanes)
 
-    def __init__(self, gains: PidAxisGains = None, u_limit: float = U_LIMIT, lanes: int = None):
-        self.gains = gains or PidAxisGains()
-        self.gains.validate()
-        self.lanes = lane_count(lanes)
-        n = self.lanes or 1
-        self._pack = np.zeros((PACK_ROWS, n))
-        self._new_estimator()
+    def _bind_states(self) -> None:
         self._integral = self._pack[_P_INTEGRAL]
-        self._gains = self._pack[_P_GAINS:_P_TERMS]
-        self._gains[:] = gains_table(self.gains, PID_GAIN_COLUMNS, n)
-        self._terms = self._pack[_P_TERMS:_P_U_LIMIT]
-        self.u_limit = u_limit
-        self.adapting = True
 
     def _new_estimator(self) -> None:
         pack = self._pack
