@@ -70,7 +70,13 @@ def test_command_writes_results(tmp_path):
     for r in doc['runs']:
         assert set(r['metrics']) >= {'rmse_pitch', 'rmse_yaw', 'rmse', 'max_error', 'energy',
                                      'saturation_main', 'saturation_tail'}
-    assert doc['table3'][0]['scenario'] == 'tiny'
+    row = doc['table3'][0]
+    assert row['scenario'] == 'tiny'
+    by_kind = {r['controller']: r['metrics'] for r in doc['runs']}
+    # The sine starts at its zero crossing from rest: the blend makes a shaping lag.
+    assert row['shaping_rmse'] == by_kind['afc']['rmse_shaping'] > 0.0
+    assert by_kind['pid']['rmse_shaping'] == by_kind['afc']['rmse_shaping']
+    assert row['ratio_if_exact'] == pytest.approx(row['shaping_rmse'] / row['pid_rmse_raw'])
     assert (out / 'tiny.png').stat().st_size > 1000
     assert '| tiny | AFC |' in (out / 'results.md').read_text()
 

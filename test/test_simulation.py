@@ -74,6 +74,34 @@ def test_metrics_on_hand_made_series():
     assert m['finite'] is True
 
 
+def test_shaping_metrics_are_the_shaped_reference_against_the_raw_one():
+    series = _series(
+        4,
+        raw_pitch=np.array([1.0, 1.0, 1.0, 1.0]),
+        ref_pitch=np.array([0.0, 0.5, 1.0, 1.0]),
+        raw_yaw=np.array([2.0, 2.0, 0.0, 0.0]),
+        pitch=np.array([5.0, 5.0, 5.0, 5.0]),     # the controller's error plays no part
+    )
+    m = metrics(series, 0.5, 2.5)
+    assert m['rmse_shaping_pitch'] == pytest.approx(math.sqrt(1.25 / 4.0))
+    assert m['rmse_shaping_yaw'] == pytest.approx(math.sqrt(8.0 / 4.0))
+    assert m['rmse_shaping'] == pytest.approx(math.sqrt(9.25 / 4.0))
+
+
+def test_the_lag_of_a_shaped_step_is_that_of_the_filter():
+    # w^3/(s + w)^3 on a step A: the error (1 + wt + (wt)^2/2) e^(-wt) A integrates in
+    # square to 33/16 A^2 / w; the yaw reference is constant, so it adds nothing.
+    amplitude, w, duration = 0.3, 2.5, 20.0
+    sc = _scenario(duration=duration, wind_enabled=False, prefilter_bandwidth=w,
+                   reference_pitch=ReferenceSpec('step', amplitude, start=1.0),
+                   reference_yaw=ReferenceSpec('constant'))
+    m = simulate(sc, 'pid').metrics
+    expected = math.sqrt(33.0 / 16.0 * amplitude ** 2 / w / duration)
+    assert m['rmse_shaping_pitch'] == pytest.approx(expected, rel=0.01)
+    assert m['rmse_shaping_yaw'] == 0.0
+    assert m['rmse_shaping'] == pytest.approx(m['rmse_shaping_pitch'])
+
+
 def test_metrics_flag_non_finite_states():
     assert metrics(_series(3), 0.1, 2.5)['finite'] is True
     series = _series(3, pitch=np.array([0.0, math.nan, 0.0]))

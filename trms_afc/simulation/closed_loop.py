@@ -204,6 +204,8 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
     r1 = series['raw_pitch'] - series['pitch']
     r2 = series['raw_yaw'] - series['yaw']
     raw = np.hypot(r1, r2)
+    f1 = series['raw_pitch'] - series['ref_pitch']
+    f2 = series['raw_yaw'] - series['ref_yaw']
     u1 = series['u_main']
     u2 = series['u_tail']
     tol = 1e-9
@@ -217,6 +219,7 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
         'max_euclid': np.max(euclid, axis=0),
         'r1': np.sum(r1 * r1, axis=0), 'r2': np.sum(r2 * r2, axis=0),
         'raw': np.sum(raw * raw, axis=0), 'max_raw': np.max(raw, axis=0),
+        'f1': np.sum(f1 * f1, axis=0), 'f2': np.sum(f2 * f2, axis=0),
         'energy': np.sum(u1 * u1 + u2 * u2, axis=0),
         'var1': np.sum(np.abs(np.diff(d1, axis=0)), axis=0),
         'var2': np.sum(np.abs(np.diff(d2, axis=0)), axis=0),
@@ -240,8 +243,9 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
     if sums is None:
         return part
     out = dict(part)
-    for key in ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'raw', 'energy', 'var1',
-                'var2', 'sat1', 'sat2') + (('at_limit',) if recovery is not None else ()):
+    for key in ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'raw', 'f1', 'f2', 'energy',
+                'var1', 'var2', 'sat1', 'sat2') + (('at_limit',) if recovery is not None
+                                                   else ()):
         out[key] = sums[key] + part[key]
     for key in ('max_e1', 'max_e2', 'max_euclid', 'max_raw', 'max_u'):
         out[key] = np.maximum(sums[key], part[key])
@@ -264,6 +268,11 @@ def finish(sums: dict, dt: float) -> Dict[str, float]:
         'rmse_raw_pitch': np.sqrt(sums['r1'] / n),
         'rmse_raw_yaw': np.sqrt(sums['r2'] / n),
         'max_error_raw': sums['max_raw'],
+        # The shaped reference against the raw one: the raw-reference RMSE of a controller
+        # that followed its shaped reference exactly, the same for both controllers.
+        'rmse_shaping': np.sqrt((sums['f1'] + sums['f2']) / n),
+        'rmse_shaping_pitch': np.sqrt(sums['f1'] / n),
+        'rmse_shaping_yaw': np.sqrt(sums['f2'] / n),
         # Against the shaped reference the controller was given.
         'rmse_pitch': np.sqrt(sums['e1'] / n),
         'rmse_yaw': np.sqrt(sums['e2'] / n),
@@ -296,7 +305,9 @@ def metrics(series: Dict[str, np.ndarray], dt: float, u_limit: float) -> Dict[st
 
     ``rmse_raw*`` and ``max_error_raw`` are against the raw reference the user asked for
     (the headline); the other errors against the shaped reference the controller was given
-    (equal for a smooth reference once its start-up blend has decayed). ``rmse`` is the
+    (equal for a smooth reference once its start-up blend has decayed). ``rmse_shaping*``
+    is the shaped reference against the raw one: what a controller following its shaped
+    reference exactly would score against the raw reference. ``rmse`` is the
     RMS of the Euclidean error sqrt(e_pitch^2 + e_yaw^2).
     With series of shape (T, N) (a batch), every metric is an array of N, one per lane.
     """

@@ -19,6 +19,9 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
      "runs": [{"scenario", "controller", "ideal_sensing", "wall_time_s",
                "metrics": {"rmse_raw", "rmse_raw_pitch", "rmse_raw_yaw", "max_error_raw"
                            (against the raw reference: the headline),
+                           "rmse_shaping", "rmse_shaping_pitch", "rmse_shaping_yaw" (the
+                           shaped reference against the raw one: what exact tracking of
+                           the shaped reference would score),
                            "rmse_pitch", "rmse_yaw", "rmse" (RMS of the Euclidean error),
                            "max_error_pitch", "max_error_yaw", "max_error" [rad]
                            (against the shaped reference),
@@ -30,7 +33,8 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
                            after the overload, how long a motor was at its limit pushing
                            toward the reference: ``closed_loop.at_limit``)}}],
      "table3": [{"scenario", "afc_rmse_raw", "pid_rmse_raw", "ratio_raw", "afc_rmse",
-                 "pid_rmse", "ratio", "paper_afc", "paper_pid"}],
+                 "pid_rmse", "ratio", "shaping_rmse", "ratio_if_exact", "paper_afc",
+                 "paper_pid"}],
      "monte_carlo": [{"scenario", "variants", "spread",
                       "afc": {"median", "p5", "p95", "max", "max_error_raw", "max_abs_u",
                               "diverged", "recovery" (overload scenarios: {"median",
@@ -231,7 +235,10 @@ def table3(results, ideal: bool = False):
     AFC against PID RMSE for every scenario run with both controllers.
 
     ``ratio_raw`` (against the raw reference) is the headline; ``ratio`` is against the
-    shaped reference each controller was given.
+    shaped reference each controller was given. ``ratio_if_exact`` is what ``ratio_raw``
+    would be if the AFC followed its shaped reference exactly (``shaping_rmse``, the
+    shaping's own lag behind the raw reference, over the PID's raw RMSE): a ratio below it
+    needs the AFC ahead of its shaped reference.
     """
     by = {(r.scenario, r.controller): r for r, _ in results if r.ideal_sensing == ideal}
     rows = []
@@ -245,6 +252,8 @@ def table3(results, ideal: bool = False):
                          'ratio_raw': a['rmse_raw'] / p['rmse_raw'],
                          'afc_rmse': a['rmse'], 'pid_rmse': p['rmse'],
                          'ratio': a['rmse'] / p['rmse'],
+                         'shaping_rmse': a['rmse_shaping'],
+                         'ratio_if_exact': a['rmse_shaping'] / p['rmse_raw'],
                          'paper_afc': paper[0], 'paper_pid': paper[1]})
     return rows
 
@@ -269,10 +278,13 @@ def markdown(results, monte_carlo_entries=()) -> str:
         if not rows:
             continue
         lines += ['', f'AFC against PID, {"ideal" if ideal else "rig (quantised, noisy)"} '
-                  f'sensing; target ratio <= {TARGET_RATIO}:', '',
+                  f'sensing; target ratio <= {TARGET_RATIO} (shaping alone: the raw '
+                  'RMSE of a controller that followed its shaped reference exactly; '
+                  'exact/PID: that over the raw RMSE of the PID):', '',
                   '| scenario | AFC RMSE raw | PID RMSE raw | AFC/PID raw | target met | '
-                  'AFC/PID shaped | paper AFC | paper PID | paper AFC/PID |',
-                  '|---|---|---|---|---|---|---|---|---|']
+                  'AFC/PID shaped | shaping alone | exact/PID | paper AFC | paper PID | '
+                  'paper AFC/PID |',
+                  '|---|---|---|---|---|---|---|---|---|---|---|']
         for row in rows:
             paper = ('| | ' if row['paper_afc'] is None
                      else f'{row["paper_afc"]:.4f} | {row["paper_pid"]:.4f} | '
@@ -280,7 +292,8 @@ def markdown(results, monte_carlo_entries=()) -> str:
             lines.append(f'| {row["scenario"]} | {row["afc_rmse_raw"]:.4f} | '
                          f'{row["pid_rmse_raw"]:.4f} | {row["ratio_raw"]:.2f} | '
                          f'{"yes" if row["ratio_raw"] <= TARGET_RATIO else "NO"} | '
-                         f'{row["ratio"]:.2f} | {paper} |')
+                         f'{row["ratio"]:.2f} | {row["shaping_rmse"]:.4f} | '
+                         f'{row["ratio_if_exact"]:.2f} | {paper} |')
     recoveries = [(r.scenario, r.controller, r.metrics['recovery_s'],
                    r.metrics['first_return_s'], r.metrics['at_limit_s']) for r, _ in results
                   if 'recovery_s' in r.metrics and not r.ideal_sensing]
