@@ -7,11 +7,14 @@ then one more per test, within the 1-101 range that is safe on Linux), a unique 
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_HOME / ROS_LOG_DIR in a temporary directory.
 The variables are set in ``os.environ`` (children started with it inherit them).
 ``ros_context`` adds an initialised rclpy Context on that domain, shut down afterwards.
+``fresh_python`` runs code in a new interpreter (what a module does at import, a first call).
 """
 
 import itertools
 import os
 import random
+import subprocess
+import sys
 import time
 
 import pytest
@@ -135,3 +138,20 @@ def harness(ros_context, ros_env):
     h = Harness(ros_context, ros_env.namespace)
     yield h
     h.close()
+
+
+@pytest.fixture
+def fresh_python():
+    """
+    Return ``run(code, env=None, timeout=600)``: ``code`` in a new interpreter; its stdout.
+
+    The process must exit 0 (else the assertion shows the end of its stderr); ``env`` is
+    this process' environment unless given.
+    """
+    def run(code: str, env: dict = None, timeout: float = 600.0) -> str:
+        done = subprocess.run([sys.executable, '-c', code],
+                              env=dict(os.environ) if env is None else env,
+                              capture_output=True, text=True, timeout=timeout)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return done.stdout
+    return run

@@ -1,9 +1,6 @@
 """Tests of trms_afc.backends: the simulated rig and its real-time pacing."""
 
 import math
-import os
-import subprocess
-import sys
 
 import pytest
 
@@ -207,15 +204,12 @@ for k in range(60):
     time.sleep(0.002)
     core.tick(time.monotonic())
 print(backend.status()['plant_steps'] > 60, backend.wind_speed > 0.0)
-print(sorted(name for name, n in jit.loaded().items() if n > after_open[name]))
+print(jit.gained(after_open))
 """
 
 
 @pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: nothing is loaded')
-def test_open_loads_every_kernel_a_tick_reaches_and_changes_nothing():
+def test_open_loads_every_kernel_a_tick_reaches_and_changes_nothing(fresh_python):
     # A kernel first called in a tick would compile there on the first run after a change
     # (seconds): the driver would take its stalled loop as hung (SimBackend.prime).
-    done = subprocess.run([sys.executable, '-c', _PRIMED], env=dict(os.environ),
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.splitlines() == ['0.0 0 1 []', 'True True', '[]']
+    assert fresh_python(_PRIMED).splitlines() == ['0.0 0 1 []', 'True True', '[]']

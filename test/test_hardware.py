@@ -1,9 +1,5 @@
 """Tests of trms_afc.rig.hardware: what every real-rig backend shares."""
 
-import os
-import subprocess
-import sys
-
 import pytest
 
 from trms_afc.base import jit
@@ -44,19 +40,16 @@ for k in range(20):
     reading = backend.read()
     time.sleep(0.002)
 print(reading.seq, reading.pitch_rate > 0.0, backend.u)
-print(sorted(name for name, n in after_open.items() if n > before_open[name]))
-print(sorted(name for name, n in jit.loaded().items() if n > after_open[name]))
+print(jit.gained(before_open, after_open))
+print(jit.gained(after_open))
 """
 
 
 @pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: nothing is loaded')
-def test_open_loads_every_kernel_a_read_or_write_reaches():
+def test_open_loads_every_kernel_a_read_or_write_reaches(fresh_python):
     # Loaded (or, on the first run after a change, compiled) in the driver's first ticks,
     # they would stall its loop (SimBackend.prime; HardwareBackend._prime).
-    done = subprocess.run([sys.executable, '-c', _PRIMED], env=dict(os.environ),
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    lines = done.stdout.splitlines()
+    lines = fresh_python(_PRIMED).splitlines()
     assert lines[0] == '20 True (-2.5, 0.4)'
     # Something to load (else the check below proves nothing), all of it at open.
     assert lines[1] != '[]'

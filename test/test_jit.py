@@ -11,8 +11,6 @@ from dataclasses import replace
 import inspect
 import os
 from pathlib import Path
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -73,15 +71,18 @@ def test_loaded_counts_the_signatures_a_kernel_has_machine_code_for():
         jit.KERNELS.remove(twice)
 
 
-def test_compiled_and_interpreted_kernels_agree_bit_for_bit(tmp_path):
+def test_gained_names_the_kernels_with_more_signatures_than_before():
+    assert jit.gained({'a': 1, 'b': 0}, {'a': 1, 'b': 2, 'c': 1}) == ['b', 'c']
+    assert jit.gained(jit.loaded()) == []
+
+
+def test_compiled_and_interpreted_kernels_agree_bit_for_bit(tmp_path, fresh_python):
     out = tmp_path / 'interpreted.npz'
     env = dict(os.environ, TRMS_JIT='0')
     code = (f'import sys; sys.path.insert(0, {str(HERE)!r}); import test_jit; '
             f'test_jit.write_cases({str(out)!r}); print(test_jit.jit.describe())')
-    done = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
-                          text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert 'interpreted' in done.stdout, done.stdout
+    stdout = fresh_python(code, env)
+    assert 'interpreted' in stdout, stdout
     interpreted = np.load(out)
     compiled = cases()
     compared = 0
@@ -98,21 +99,18 @@ def test_compiled_and_interpreted_kernels_agree_bit_for_bit(tmp_path):
     assert np.max(np.abs(compiled['pid_batch']['yaw'])) > 0.05
 
 
-def test_a_node_process_loads_its_kernels_without_scipy_linalg():
+def test_a_node_process_loads_its_kernels_without_scipy_linalg(fresh_python):
     # jit hides scipy.linalg from numba's BLAS probe (a sixth of a warm node's start); a
     # kernel then still runs, and scipy.linalg still imports when asked for.
     code = ('import sys; from trms_afc.control.controllers import make_controller; '
             'c = make_controller("afc"); c.step(0.01, 0.01, (0.1, 0, 0), (0.1, 0, 0), 2e-3); '
             'print("scipy.linalg" in sys.modules); import scipy.linalg; '
             'print(scipy.linalg.solve([[2.0]], [4.0])[0])')
-    done = subprocess.run([sys.executable, '-c', code], env=dict(os.environ),
-                          capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.split() == ['False', '2.0']
+    assert fresh_python(code, timeout=120).split() == ['False', '2.0']
 
 
 @pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: numba is not imported')
-def test_numba_loads_without_coverage_unless_coverage_runs():
+def test_numba_loads_without_coverage_unless_coverage_runs(fresh_python):
     # jit hides coverage while numba imports (a tenth of a warm node's start): a node process
     # never imports it, and numba still reports compiled lines when coverage was there first.
     # Not under a coverage run of these tests: coverage would start in the child too.
@@ -122,10 +120,7 @@ def test_numba_loads_without_coverage_unless_coverage_runs():
         code = (first + 'import sys; from trms_afc.base import jit; '
                 'from numba.misc import coverage_support as c; '
                 'print("coverage" in sys.modules, c.coverage_available)')
-        run = subprocess.run([sys.executable, '-c', code], env=env,
-                             capture_output=True, text=True, timeout=120)
-        assert run.returncode == 0, run.stderr[-3000:]
-        done.append(run.stdout.split())
+        done.append(fresh_python(code, env, timeout=120).split())
     assert done == [['False', 'False'], ['True', 'True']]
 
 

@@ -1,8 +1,6 @@
 """warm_up: every kernel runs once, and the command says where its machine code went."""
 
 import os
-import subprocess
-import sys
 
 import pytest
 
@@ -35,10 +33,9 @@ print(' '.join(name for name, signatures in jit.loaded().items() if not signatur
 
 
 @pytest.mark.skipif(not jit.ENABLED, reason='TRMS_JIT=0: nothing is compiled')
-def test_warm_up_compiles_every_kernel_of_the_package(tmp_path):
+def test_warm_up_compiles_every_kernel_of_the_package(tmp_path, fresh_python):
     env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path))
     env.pop('NUMBA_CACHE_DIR', None)
-    out = subprocess.run([sys.executable, '-c', _CHECK], env=env, capture_output=True,
-                         text=True, timeout=600, check=True).stdout.splitlines()
+    out = fresh_python(_CHECK, env).splitlines()
     assert int(out[0]) > 40
     assert out[1:] == [''] or out[1:] == [], f'kernels warm_up never reached: {out[1:]}'

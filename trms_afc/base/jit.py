@@ -24,6 +24,7 @@ import sys
 import tempfile
 from types import ModuleType
 from typing import Dict
+from typing import List
 from typing import Sequence
 
 ENABLED = os.environ.get('TRMS_JIT', '1') != '0'
@@ -125,6 +126,12 @@ def loaded() -> Dict[str, int]:
     """Return, by qualified name, for how many signatures each kernel has machine code."""
     return {getattr(k, 'py_func', k).__qualname__: len(k.signatures) if ENABLED else 1
             for k in KERNELS}
+
+
+def gained(before: Dict[str, int], after: Dict[str, int] = None) -> List[str]:
+    """Return the kernels with machine code for more signatures ``after`` (now) than ``before``."""
+    after = loaded() if after is None else after
+    return sorted(name for name, count in after.items() if count > before.get(name, 0))
 
 
 def describe() -> str:
