@@ -7,7 +7,8 @@ then one more per test, within the 1-101 range that is safe on Linux), a unique 
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and ROS_HOME / ROS_LOG_DIR in a temporary directory.
 The variables are set in ``os.environ`` (children started with it inherit them).
 ``ros_context`` adds an initialised rclpy Context on that domain, shut down afterwards.
-``fresh_python`` runs code in a new interpreter (what a module does at import, a first call).
+``fresh_python`` runs code in a new interpreter (what a module does at import, a first call);
+``thread_deaths`` collects the exceptions that end threads during a test.
 """
 
 import itertools
@@ -15,6 +16,7 @@ import os
 import random
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -155,3 +157,16 @@ def fresh_python():
         assert done.returncode == 0, done.stderr[-3000:]
         return done.stdout
     return run
+
+
+@pytest.fixture
+def thread_deaths(monkeypatch):
+    """
+    Return the list of exceptions that end a thread during the test, in order.
+
+    For tests of a thread that must die showing why (its traceback goes to the log): the
+    exception is asserted on instead of printed.
+    """
+    deaths = []
+    monkeypatch.setattr(threading, 'excepthook', lambda args: deaths.append(args.exc_value))
+    return deaths

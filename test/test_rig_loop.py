@@ -69,7 +69,7 @@ def test_stop_wakes_the_loop_at_once():
     assert time.monotonic() - t < 0.1 and not loop.running and loop.stopping
 
 
-def test_an_error_in_a_tick_ends_the_loop_and_is_kept():
+def test_an_error_in_a_tick_ends_the_loop_and_is_kept(thread_deaths):
     def tick(now):
         raise RuntimeError('broken')
     loop = RigLoop(0.01, tick).start()
@@ -77,6 +77,8 @@ def test_an_error_in_a_tick_ends_the_loop_and_is_kept():
     while loop.running and time.monotonic() < deadline:
         time.sleep(0.01)
     assert not loop.running and isinstance(loop.error, RuntimeError)
+    # Kept, and raised on, so that the thread's death shows in the log too.
+    assert thread_deaths == [loop.error]
 
 
 def test_a_period_must_be_positive():
@@ -84,7 +86,7 @@ def test_a_period_must_be_positive():
         RigLoop(0.0, lambda now: None)
 
 
-def test_a_loop_that_dies_tells_its_owner():
+def test_a_loop_that_dies_tells_its_owner(thread_deaths):
     told = []
 
     def tick(now):
@@ -94,6 +96,7 @@ def test_a_loop_that_dies_tells_its_owner():
     while loop.running and time.monotonic() < deadline:
         time.sleep(0.01)
     assert len(told) == 1 and isinstance(told[0], KeyboardInterrupt)
+    assert thread_deaths == told
 
 
 def test_start_lowers_the_gil_switch_interval_and_never_raises_it():

@@ -361,7 +361,7 @@ def test_a_process_that_exits_without_destroying_the_driver_still_writes_zero_vo
     assert 'halt (process exit): 0 V written' in done.stdout + done.stderr
 
 
-def test_a_dead_rig_loop_halts_the_driver_at_zero_volts(rig):
+def test_a_dead_rig_loop_halts_the_driver_at_zero_volts(rig, thread_deaths):
     driver = rig[0]
     driver.set_parameters([Parameter('slew_rate', value=1e5)])
     driver._on_voltage_command(Float64MultiArray(data=[1.0, 1.0]))
@@ -375,5 +375,6 @@ def test_a_dead_rig_loop_halts_the_driver_at_zero_volts(rig):
     while driver.rig_loop.running and time.monotonic() < deadline:
         time.sleep(0.01)
     assert driver.core.halted and driver.backend.u == (0.0, 0.0)
+    assert [type(err) for err in thread_deaths] == [SystemExit]
     driver._on_voltage_command(Float64MultiArray(data=[1.0, 1.0]))
     assert driver.backend.u == (0.0, 0.0) and not driver.running()
