@@ -63,6 +63,12 @@ def test_summary_compares_the_same_variants():
     assert entry['ratio']['median'] == pytest.approx(float(np.median(ratio)))
     assert entry['ratio']['max'] == pytest.approx(float(np.max(ratio)))
     assert entry['afc_better_fraction'] == pytest.approx(float(np.mean(afc < pid)))
+    exact = results['afc'].metrics['rmse_shaping'] / pid
+    assert entry['ratio_if_exact']['median'] == pytest.approx(float(np.median(exact)))
+    # The shaping does not see the plant: one floor for every variant and both controllers.
+    np.testing.assert_array_equal(results['afc'].metrics['rmse_shaping'],
+                                  results['pid'].metrics['rmse_shaping'])
+    assert np.ptp(results['afc'].metrics['rmse_shaping']) == 0.0
     worst = int(np.argmax(ratio))
     assert entry['worst']['seed'] == variants.seeds[worst]
     assert entry['worst']['afc'] == pytest.approx(float(afc[worst]))

@@ -42,6 +42,8 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
                               "at_limit_median_back", "at_limit_median_late" [s, null:
                               no such variant]})},
                       "pid": {...}, "ratio": {"median", "p5", "p95", "max"},
+                      "ratio_if_exact": {...} (the AFC following its shaped reference
+                      exactly, as in "table3"),
                       "afc_better_fraction", "worst": {"seed", "scale", "afc", "pid"}}]}
                       (all on rmse_raw but "recovery"; ``monte_carlo``)
 

@@ -85,6 +85,8 @@ def summarise(sc: Scenario, variants: Variants, spread: float,
     Return the ``results.json`` entry of one scenario's Monte Carlo (AFC against PID).
 
     ``worst`` is the variant where the AFC does worst against the PID (highest ratio).
+    ``ratio_if_exact``: the ratio each variant would have if the AFC followed its shaped
+    reference exactly (``rmse_shaping`` over the PID's raw RMSE, as in Table III).
     """
     afc = _finite_or_inf(results['afc'].metrics['rmse_raw'])
     pid = _finite_or_inf(results['pid'].metrics['rmse_raw'])
@@ -93,6 +95,7 @@ def summarise(sc: Scenario, variants: Variants, spread: float,
     entry = {
         'scenario': sc.name, 'variants': len(variants.seeds), 'spread': spread,
         'afc': _stats(afc), 'pid': _stats(pid), 'ratio': _stats(ratio),
+        'ratio_if_exact': _stats(_finite_or_inf(results['afc'].metrics['rmse_shaping']) / pid),
         'afc_better_fraction': float(np.mean(afc < pid)),
         'worst': {'seed': variants.seeds[worst], 'scale': variants.scales[worst],
                   'afc': float(afc[worst]), 'pid': float(pid[worst])},
@@ -169,14 +172,16 @@ def _seconds(value: float) -> str:
 def markdown(entries: Sequence[dict]) -> str:
     """Render the Monte Carlo entries as a Markdown table."""
     lines = ['| scenario | variants | AFC median / p95 | PID median / p95 | ratio median | '
-             'ratio p5 / p95 / max | AFC better | diverged AFC / PID |',
-             '|---|---|---|---|---|---|---|---|']
+             'ratio p5 / p95 / max | AFC better | diverged AFC / PID | exact/PID median / '
+             'p95 |',
+             '|---|---|---|---|---|---|---|---|---|']
     for e in entries:
         a, p, r = e['afc'], e['pid'], e['ratio']
         lines.append(f'| {e["scenario"]} | {e["variants"]} | {a["median"]:.4f} / '
                      f'{a["p95"]:.4f} | {p["median"]:.4f} / {p["p95"]:.4f} | '
                      f'{r["median"]:.2f} | {r["p5"]:.2f} / {r["p95"]:.2f} / {r["max"]:.2f} | '
-                     f'{e["afc_better_fraction"]:.0%} | {a["diverged"]} / {p["diverged"]} |')
+                     f'{e["afc_better_fraction"]:.0%} | {a["diverged"]} / {p["diverged"]} | '
+                     f'{e["ratio_if_exact"]["median"]:.2f} / {e["ratio_if_exact"]["p95"]:.2f} |')
     recovering = [e for e in entries if 'recovery' in e['afc']]
     if recovering:
         lines += ['', f'Recovery after the overload over the variants: seconds until both raw '
