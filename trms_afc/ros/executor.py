@@ -13,6 +13,12 @@ rig), within a millisecond, before the executor, the node or rclpy are torn down
 (``stop_node``). rclpy's own signal handlers are not installed: they shut the context down
 from a signal thread while callbacks still run, and chain to the default action of SIGTERM,
 which kills the process (exit -15) when it comes at the wrong moment (issue 17).
+
+The shutdown has a deadline, ``TEARDOWN_TIMEOUT``, kept by faulthandler's own C thread, so
+it holds even while a call into rclpy keeps the GIL: past it every thread's Python stack goes
+to the log and the process ends with status 1. (Once in CI the controller hung in
+``destroy_node``, in the middleware's teardown of its participant, until the launcher's
+SIGKILL: its stop signals cannot run while the main thread is inside that call.)
 """
 
 import faulthandler
@@ -40,6 +46,9 @@ SPIN_SLICE = 0.25  # [s] longest wait of one spin call; see the module docstring
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 WATCH_PERIOD = 0.2  # [s] how often the main thread of a rig node checks its threads
 JOIN_TIMEOUT = 2.0  # [s] longest wait for the spin thread at shutdown
+# [s] longest shutdown, from the stop to rclpy's: halt, the spin thread's join, executor and
+# node destroyed, rclpy shut down; under the launcher's 5 s before it escalates to SIGTERM.
+TEARDOWN_TIMEOUT = 4.0
 
 
 def make_executor(context=None):
@@ -212,8 +221,9 @@ def spin_node(make_node: Callable, args=None, fatal: Tuple[type, ...] = ()) -> i
     See the module docstring. ``make_node()`` may return a node with ``halt(reason)`` and a
     ``running()`` that turns false when the node can no longer run (its loop died). Returns
     the exit status: 0 after a stop signal or the context's shutdown, 1 when a thread of the
-    node died. ``ParameterError`` and ``fatal`` exceptions end the process with their message
-    (status 1) instead of a traceback.
+    node died (and, without returning, when the shutdown overran ``TEARDOWN_TIMEOUT``).
+    ``ParameterError`` and ``fatal`` exceptions end the process with their message (status 1)
+    instead of a traceback.
     """
     # Every node's timers, not only the rig loop's, should not wait 5 ms for the GIL.
     sys.setswitchinterval(SWITCH_INTERVAL)
@@ -245,17 +255,26 @@ def spin_node(make_node: Callable, args=None, fatal: Tuple[type, ...] = ()) -> i
             elif not running():
                 reason, status = "the node's loop ended", 1
     finally:
-        if node is not None:
-            try:
-                stop_node(node, spinner, reason or 'exit')
-            finally:
-                rclpy.try_shutdown()
-                _trace(node, 'rclpy_shutdown')
-                report_shutdown(node)
-        else:
-            rclpy.try_shutdown()
-        stop_signals.close()
+        faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT, exit=True)
+        try:
+            _shut_down(node, spinner, reason or 'exit')
+            stop_signals.close()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
     return status
+
+
+def _shut_down(node, spinner: Optional[SpinThread], reason: str) -> None:
+    """``stop_node`` (if a node was made), then rclpy's shutdown, whatever happened."""
+    if node is None:
+        rclpy.try_shutdown()
+        return
+    try:
+        stop_node(node, spinner, reason)
+    finally:
+        rclpy.try_shutdown()
+        _trace(node, 'rclpy_shutdown')
+        report_shutdown(node)
 
 
 def report_shutdown(node) -> None:
