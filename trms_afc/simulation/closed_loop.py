@@ -403,6 +403,42 @@ def _first_step_at(t: float, dt: float) -> int:
     return k
 
 
+def disturbance_segments(sc: Scenario, seed, n_steps: int, segment: int, lanes: int = 1):
+    """
+    Yield (k0, k1, disturbance) for the plant steps k0 .. k1 - 1 of ``sc``, in order.
+
+    ``disturbance`` (3, k1 - k0, N) holds the wind speed [m/s] and the pitch and yaw
+    torques [N m] (wind plus jerks) of each step for N = ``lanes`` rigs (``seed``: an int,
+    or one per lane). A segment holds at most ``segment`` steps and ends where the wind
+    schedule switches something. The last one ends at ``n_steps`` + 1: the loop's last tick
+    is at ``n_steps``, after the last plant step. The draws do not depend on ``segment``.
+    """
+    wind = WindModel(sc.wind, seed=seed)
+    jerks = jerk_table(sc.jerks)
+    dt = sc.plant_dt
+    switch_on = (_first_step_at(sc.wind_on_time, dt) if sc.wind_enabled else None)
+    changes = [(_first_step_at(c.time, dt), c.mean_speed)
+               for c in sorted(sc.wind_changes, key=lambda c: c.time)]
+    k = 0
+    while k <= n_steps:
+        if switch_on is not None and k >= switch_on:
+            wind.set_enabled(True, k * dt)
+            switch_on = None
+        while changes and k >= changes[0][0]:
+            wind.set_params(replace(wind.params, mean_speed=changes.pop(0)[1]))
+        end = min(n_steps + 1, k + segment, *([switch_on] if switch_on is not None else []),
+                  *([changes[0][0]] if changes else []))
+        steps = np.arange(k, min(end, n_steps))
+        speed, w_pitch, w_yaw = wind.advance(steps * dt, dt)
+        disturbance = np.empty((3, steps.shape[0], lanes))
+        disturbance[0] = speed
+        jerk = jerk_chunk(jerks, steps * dt)
+        disturbance[1] = w_pitch + jerk[:, 0:1]
+        disturbance[2] = w_yaw + jerk[:, 1:2]
+        yield k, end, disturbance
+        k = end
+
+
 def _controller_packs(ctrl):
     """Return (kind code, AFC buffers, PID buffers) of both axes for ``loop.run_steps``."""
     n = ctrl.axes[0].lanes or 1
@@ -423,11 +459,10 @@ def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, 
     controller acts on the sensed plant and its command is applied ``command_delay`` ticks
     later, held over the plant steps in between (``loop.run_steps``, compiled). The wind,
     jerks, sensor noise and references do not depend on the plant: they are computed first
-    for a segment of steps, which ends where the wind schedule switches something.
+    for a segment of steps (``disturbance_segments``).
     """
     plant = Plant(params, sc.plant_dt, lanes=lanes)
     sensor = Sensor(sensing, seed=seed)
-    wind = WindModel(sc.wind, seed=seed)
     ctrl = make_controller(kind, sc.gains_for(kind), sc.u_limit, lanes=lanes)
     refs = (AxisReference(sc.reference_pitch, sc.prefilter_bandwidth, limits=PITCH_RANGE),
             AxisReference(sc.reference_yaw, sc.prefilter_bandwidth, limits=YAW_RANGE))
@@ -445,7 +480,6 @@ def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, 
     kept = []
     sums = None
     x = plant.kernel_state()
-    jerks = jerk_table(sc.jerks)
     noisy = not sensing.ideal and sensing.noise_std > 0.0
     sense = np.array([1.0 if sensing.ideal else 0.0, sensing.noise_std, sensing.resolution])
     rates = tuple(r.values for r in sensor.rates)
@@ -455,34 +489,16 @@ def _closed_loop(sc: Scenario, kind: str, sensing: SensingParams, params, seed, 
     carry = np.zeros((6, n))
     finite = np.ones(n, dtype=np.bool_)
     rejected = np.zeros(2, dtype=np.int64)
-    switch_on = (_first_step_at(sc.wind_on_time, dt) if sc.wind_enabled else None)
-    changes = [(_first_step_at(c.time, dt), c.mean_speed)
-               for c in sorted(sc.wind_changes, key=lambda c: c.time)]
     k = 0
     row = 0
-    while k <= n_steps:
-        if switch_on is not None and k >= switch_on:
-            wind.set_enabled(True, k * dt)
-            switch_on = None
-        while changes and k >= changes[0][0]:
-            wind.set_params(replace(wind.params, mean_speed=changes.pop(0)[1]))
-        end = min(n_steps + 1, k + segment, *([switch_on] if switch_on is not None else []),
-                  *([changes[0][0]] if changes else []))
-        steps = np.arange(k, min(end, n_steps))
-        speed, w_pitch, w_yaw = wind.advance(steps * dt, dt)
-        disturbance = np.empty((3, steps.shape[0], n))
-        disturbance[0] = speed
-        jerk = jerk_chunk(jerks, steps * dt)
-        disturbance[1] = w_pitch + jerk[:, 0:1]
-        disturbance[2] = w_yaw + jerk[:, 1:2]
-        tick0 = -(-k // every)
+    for start, end, disturbance in disturbance_segments(sc, seed, n_steps, segment, n):
+        tick0 = -(-start // every)
         ticks = np.arange(tick0, -(-end // every)) * every * dt
         ref_pitch, raw_pitch = refs[0].sample_chunk(ticks, ctrl_dt)
         ref_yaw, raw_yaw = refs[1].sample_chunk(ticks, ctrl_dt)
         references = np.column_stack((ticks, ref_pitch, ref_yaw, raw_pitch, raw_yaw))
         noise = (sensor.noise.take(ticks.shape[0]) if noisy
                  else np.zeros((ticks.shape[0], 2, n)))
-        start = k
         while k < end:
             k, row = loop.run_steps(k, end, n_steps, every, dt, ctrl_dt, x, plant.table,
                                     start, disturbance, tick0, sense, noise, rates, rate_tc,
