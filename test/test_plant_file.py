@@ -11,7 +11,7 @@ from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PRESETS
 from trms_afc.schema import common
 from trms_afc.schema import driver_parameters
-from trms_afc.simulation.closed_loop import _params
+from trms_afc.simulation.closed_loop import scenario_plant
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.scenario import from_dict
 from trms_afc.simulation.scenario import load
@@ -36,7 +36,7 @@ def test_the_voltage_limit_stays_with_whoever_loads_the_file(tmp_path):
     plant_file.write(path, replace(_rig(), u_limit=9.0), 'paper')
     assert plant_file.read(path).u_limit == PRESETS['paper'].u_limit
     sc = Scenario(plant_file=str(path), u_limit=1.5)
-    assert _params(sc).u_limit == 1.5 and _params(sc).T11 == _rig().T11
+    assert scenario_plant(sc).u_limit == 1.5 and scenario_plant(sc).T11 == _rig().T11
 
 
 @pytest.mark.parametrize('change, words', [
@@ -74,7 +74,7 @@ def test_a_scenario_loads_its_plant_file_beside_it_and_fails_early_on_a_bad_one(
                                        'scale: {Mg: 1.1}}\n')
     sc = load(tmp_path / 'run.yaml')
     assert sc.plant_file == str(tmp_path / 'rig.yaml')
-    p = _params(sc)
+    p = scenario_plant(sc)
     assert p.T11 == _rig().T11 and p.Mg == pytest.approx(_rig().Mg * 1.1)
     with pytest.raises(ScenarioError, match='plant.file: .*cannot read the plant file'):
         from_dict({'name': 'x', 'plant': {'file': str(tmp_path / 'missing.yaml')}}, 'x.yaml')

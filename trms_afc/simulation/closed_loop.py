@@ -338,7 +338,8 @@ def _sensing(sc: Scenario, ideal_sensing: Optional[bool]) -> SensingParams:
     return SensingParams(**{**sc.sensing.__dict__, 'ideal': bool(ideal_sensing)})
 
 
-def _params(sc: Scenario, scale: Dict[str, float] = None):
+def scenario_plant(sc: Scenario, scale: Dict[str, float] = None):
+    """Return the plant parameters of ``sc``, each scaled by ``scale`` [factor] on top."""
     merged = dict(sc.plant_scale)
     for name, factor in (scale or {}).items():
         merged[name] = merged.get(name, 1.0) * float(factor)
@@ -355,8 +356,8 @@ def simulate(sc: Scenario, kind: str, ideal_sensing: Optional[bool] = None,
     ``first_return_s`` (``RecoveryWatch``).
     """
     sensing = _sensing(sc, ideal_sensing)
-    series, sums = _closed_loop(sc, kind, sensing, _params(sc), sc.seed, None, True, progress,
-                                recovery_since)
+    series, sums = _closed_loop(sc, kind, sensing, scenario_plant(sc), sc.seed, None, True,
+                                progress, recovery_since)
     dt = max(1, int(round(sc.control_period / sc.plant_dt))) * sc.plant_dt
     return RunResult(scenario=sc.name, controller=kind, ideal_sensing=sensing.ideal,
                      series=series, metrics=finish(sums, dt))
@@ -383,7 +384,7 @@ def simulate_batch(sc: Scenario, kind: str, seeds: Sequence[int],
     scales = [dict(v) for v in (plant_scales or [{}] * n)]
     if len(scales) != n:
         raise ValueError(f'{len(scales)} plant_scales for {n} seeds')
-    params = stack_params([_params(sc, scale) for scale in scales])
+    params = stack_params([scenario_plant(sc, scale) for scale in scales])
     sensing = _sensing(sc, ideal_sensing)
     series, sums = _closed_loop(sc, kind, sensing, params, seeds, n, record, progress,
                                 recovery_since)

@@ -1,0 +1,79 @@
+"""The best clairvoyant input over a window (simulation.oracle)."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from trms_afc.simulation import experiments
+from trms_afc.simulation import oracle
+
+
+def _step(duration=4.0):
+    sc = next(s for s in experiments.paper_suite(duration) if s.name == 'test4_step_wind')
+    return replace(sc, monte_carlo_variants=0)
+
+
+@pytest.fixture(scope='module')
+def step_runs():
+    sc = _step()
+    return sc, {kind: oracle.replay(sc, kind) for kind in sc.controllers}
+
+
+def test_replay_gives_the_run_s_own_angles(step_runs):
+    sc, runs = step_runs
+    for rep in runs.values():
+        at_ticks = rep.states[:, ::rep.every]
+        assert np.array_equal(at_ticks[0], rep.series['pitch'])
+        assert np.array_equal(at_ticks[2], rep.series['yaw'])
+        assert np.any(rep.torques != 0.0)     # the wind is in it
+
+
+def test_gradient_is_that_of_the_cost(step_runs):
+    sc, runs = step_runs
+    problem = oracle._Problem(sc, runs['afc'], oracle.Window(1.0, 1.6, 0.2))
+    v = problem.guess(runs['afc'].voltages)
+    assert np.any(v == sc.u_limit)        # the main motor is at its limit here
+    cost, grad = problem.cost_and_gradient(v)
+    h = 1e-4
+    for i in range(v.size):
+        # Inside the limits, at the upper one from below (the motor saturates above it).
+        up, down = v.copy(), v.copy()
+        up[i] = min(v[i] + h, sc.u_limit)
+        down[i] -= h
+        secant = ((problem.cost_and_gradient(up)[0] - problem.cost_and_gradient(down)[0])
+                  / (up[i] - down[i]))
+        assert grad[i] == pytest.approx(secant, rel=2e-3, abs=1e-6)
+    assert cost == pytest.approx(float(problem.errors(problem.trajectory(v)).sum()))
+
+
+def test_best_input_beats_both_controllers_within_the_limit(step_runs):
+    sc, runs = step_runs
+    best = oracle.best_inputs(sc, oracle.Window(1.0, 3.0, 0.25), 'afc', guesses=runs)
+    assert best.ticks == 1000
+    assert np.all(np.abs(best.voltages) <= sc.u_limit)
+    assert sum(best.sumsq) < 0.95 * sum(best.controller_sumsq)
+    assert sum(best.sumsq) <= min(cost for _, cost in best.starts) + 1e-12
+    assert [name for name, _ in best.starts] == ['afc', 'pid']
+    assert best.rmse_floor() < best.rmse_if_best() < np.sqrt(best.run_sumsq / best.run_ticks)
+    # The best input's own trajectory gives the sums it reports.
+    err = [(best.series['raw_' + axis] - best.series[axis]) ** 2 for axis in ('pitch', 'yaw')]
+    assert (float(err[0].sum()), float(err[1].sum())) == pytest.approx(best.sumsq)
+
+
+@pytest.mark.parametrize('window, words', [
+    (oracle.Window(3.0, 2.0), 'start < end'),
+    (oracle.Window(1.0, 5.0), 'start < end <= 4'),
+    (oracle.Window(1.0, 2.0, 0.003), 'whole number of control periods'),
+    (oracle.Window(1.0, 1.05, 0.1), 'shorter than one segment'),
+])
+def test_a_bad_window_is_refused_by_name(window, words):
+    with pytest.raises(ValueError, match=words):
+        window.validate(_step())
+
+
+def test_the_command_refuses_a_bad_window(capsys):
+    with pytest.raises(SystemExit) as stop:
+        oracle.main(['--scenario', 'test4_step_wind', '--window', '5', '70'])
+    assert stop.value.code == 2
+    assert 'start < end <= 60' in capsys.readouterr().err

@@ -1,0 +1,295 @@
+"""
+The best a clairvoyant input could do over a window of a run: what the rig's authority allows.
+
+A controller is held to the raw reference; part of its error no controller could avoid
+with +/-``u_limit`` volts, rotors that lag and the wind. To say how much, ``best_inputs``
+takes the state a controller's run reached at a window's start and searches, with scipy's
+L-BFGS-B, for the voltages (held over ``segment`` seconds each, within the limit) that
+minimise the squared raw-reference error over the window. That input knows the plant, the
+wind and the reference in advance and sees the true state, which no controller does: the
+error it leaves is a floor for every controller from that state, up to the search finding
+its optimum (it starts from each scenario controller's own voltages, and the result is
+checked against a finer ``segment``; `docs/tuning.md` gives the runs). Before the window
+the controller's run is replayed exactly, so no input acts on a step before it is asked.
+
+``python -m trms_afc.simulation.oracle --scenario NAME --window START END`` prints it.
+"""
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from dataclasses import field
+from typing import Dict
+from typing import List
+from typing import Optional
+from typing import Tuple
+
+import numpy as np
+
+from trms_afc.physics.plant import integrate
+from trms_afc.physics.plant import N_STATES
+from trms_afc.simulation import experiments
+from trms_afc.simulation.closed_loop import disturbance_segments
+from trms_afc.simulation.closed_loop import scenario_plant
+from trms_afc.simulation.closed_loop import RECOVERY_GOAL
+from trms_afc.simulation.closed_loop import Scenario
+from trms_afc.simulation.closed_loop import simulate
+
+# Forward-difference step of the gradient [V]: far above round-off of the sums, far below
+# any voltage that matters.
+GRADIENT_STEP = 1e-6
+
+
+@dataclass(frozen=True)
+class Window:
+    """The stretch of a run the input is chosen for: ticks in (start, end], in seconds."""
+
+    start: float
+    end: float
+    segment: float = 0.1        # [s] each voltage is held this long
+
+    def validate(self, sc: Scenario) -> None:
+        """Raise ValueError naming what is wrong for a run of ``sc``."""
+        if not 0.0 <= self.start < self.end <= sc.duration:
+            raise ValueError(f'window must satisfy 0 <= start < end <= {sc.duration:g} s, '
+                             f'got {self.start:g} .. {self.end:g}')
+        periods = self.segment / sc.control_period
+        if not (periods >= 1.0 - 1e-9 and abs(periods - round(periods)) < 1e-6):
+            raise ValueError(f'segment must be a whole number of control periods '
+                             f'({sc.control_period:g} s), got {self.segment:g} s')
+        if self.end - self.start < self.segment:
+            raise ValueError(f'window {self.start:g} .. {self.end:g} s is shorter than one '
+                             f'segment ({self.segment:g} s)')
+
+
+@dataclass
+class Replay:
+    """A controller's run re-integrated from its applied voltages, per plant step."""
+
+    controller: str
+    states: np.ndarray          # (7, K + 1) plant states after each step
+    voltages: np.ndarray        # (2, K) applied voltages
+    torques: np.ndarray         # (2, K) disturbance torques [N m]
+    series: Dict[str, np.ndarray]   # the run's log, one sample per control tick
+    every: int                  # plant steps per control tick
+
+
+@dataclass
+class Best:
+    """What ``best_inputs`` found; squared errors are summed over the window's ticks."""
+
+    scenario: str
+    controller: str             # the run that gave the start state and the starting guess
+    window: Window
+    ticks: int                  # control ticks in the window
+    run_ticks: int              # control ticks in the whole run
+    sumsq: Tuple[float, float]              # best input: pitch, yaw [rad^2]
+    controller_sumsq: Tuple[float, float]   # the controller's own, same ticks
+    run_sumsq: float            # the controller over its whole run, both axes
+    voltages: np.ndarray        # (2, segments) best main and tail voltages [V]
+    series: Dict[str, np.ndarray]   # t, pitch, yaw, raw_pitch, raw_yaw over the window
+    starts: List[Tuple[str, float]] = field(default_factory=list)   # (guess, sumsq found)
+    evaluations: int = 0
+    wall: float = 0.0
+
+    def rmse_floor(self) -> float:
+        """Return the run RMSE [rad] of a controller that erred only in the window, at best."""
+        return math.sqrt(sum(self.sumsq) / self.run_ticks)
+
+    def rmse_if_best(self) -> float:
+        """Return the controller's run RMSE [rad] had it flown the window as the best input."""
+        rest = self.run_sumsq - sum(self.controller_sumsq)
+        return math.sqrt((rest + sum(self.sumsq)) / self.run_ticks)
+
+    def recovery(self, since: float) -> float:
+        """Return when [s after ``since``] the best input is back, as ``recovery_time``."""
+        return experiments.recovery_time(self.series, since)
+
+
+def disturbance(sc: Scenario) -> np.ndarray:
+    """Return the pitch and yaw disturbance torques (2, K) [N m] of each plant step of ``sc``."""
+    n_steps = int(round(sc.duration / sc.plant_dt))
+    parts = [d[1:, :, 0] for _, _, d in disturbance_segments(sc, sc.seed, n_steps, n_steps)]
+    return np.ascontiguousarray(np.concatenate(parts, axis=1))
+
+
+def replay(sc: Scenario, kind: str) -> Replay:
+    """Run ``sc`` with controller ``kind`` and re-integrate it from its applied voltages."""
+    params = scenario_plant(sc)
+    every = max(1, int(round(sc.control_period / sc.plant_dt)))
+    series = simulate(sc, kind).series
+    torques = disturbance(sc)
+    n_steps = torques.shape[1]
+    voltages = np.ascontiguousarray(np.vstack(
+        [np.repeat(series[name], every)[:n_steps] for name in ('u_main', 'u_tail')]))
+    states = integrate(np.zeros(N_STATES), voltages, torques, params, sc.plant_dt)
+    return Replay(kind, states, voltages, torques, series, every)
+
+
+class _Problem:
+    """The window's cost and its gradient, by forward differences from each segment on."""
+
+    def __init__(self, sc: Scenario, rep: Replay, window: Window):
+        self.params = scenario_plant(sc)
+        self.dt = sc.plant_dt
+        self.every = rep.every
+        self.seg = max(1, int(round(window.segment / sc.plant_dt)))
+        first = int(math.ceil(window.start / sc.control_period - 1e-9))
+        last = int(math.floor(window.end / sc.control_period + 1e-9))
+        self.segments = (last - first) * self.every // self.seg
+        self.a = first * self.every
+        self.b = self.a + self.segments * self.seg
+        self.x0 = rep.states[:, self.a].copy()
+        self.w = np.ascontiguousarray(rep.torques[:, self.a:self.b])
+        ticks = slice(first + 1, self.b // self.every + 1)
+        self.raw = np.vstack((rep.series['raw_pitch'][ticks], rep.series['raw_yaw'][ticks]))
+        self.t = rep.series['t'][ticks]
+        self.limit = float(sc.u_limit)
+        self.evaluations = 0
+
+    def inputs(self, v: np.ndarray) -> np.ndarray:
+        return np.repeat(v.reshape(2, self.segments), self.seg, axis=1)
+
+    def errors(self, states: np.ndarray) -> np.ndarray:
+        """Return the squared errors (2, ticks) of states (7, K + 1) from the window's start."""
+        at_ticks = states[:, self.every::self.every]
+        return (self.raw - at_ticks[(0, 2), :]) ** 2
+
+    def trajectory(self, v: np.ndarray) -> np.ndarray:
+        self.evaluations += 1
+        return integrate(self.x0, self.inputs(v), self.w, self.params, self.dt)
+
+    def cost_and_gradient(self, v: np.ndarray):
+        states = self.trajectory(v)
+        err = self.errors(states).sum(axis=0)
+        total = float(err.sum())
+        done = np.concatenate(([0.0], np.cumsum(err)))
+        u = self.inputs(v)
+        grad = np.empty_like(v)
+        per_tick = self.seg // self.every
+        for axis in range(2):
+            for i in range(self.segments):
+                k = i * self.seg
+                # At the upper limit a step up is cut off by the motor's saturation: step down.
+                step = (GRADIENT_STEP if v[axis * self.segments + i] + GRADIENT_STEP
+                        <= self.limit else -GRADIENT_STEP)
+                du = u[:, k:].copy()
+                du[axis, :self.seg] += step
+                self.evaluations += 1
+                tail = integrate(states[:, k], du, self.w[:, k:], self.params, self.dt)
+                # Ticks before segment i are untouched: their cost is the base run's.
+                e = (self.raw[:, i * per_tick:] - tail[:, self.every::self.every][(0, 2), :])
+                grad[axis * self.segments + i] = (
+                    done[i * per_tick] + float(np.sum(e ** 2)) - total) / step
+        return total, grad
+
+    def guess(self, voltages: np.ndarray) -> np.ndarray:
+        """Return segment means of per-step ``voltages`` (2, K) over the window."""
+        part = voltages[:, self.a:self.b].reshape(2, self.segments, self.seg)
+        return np.clip(part.mean(axis=2), -self.limit, self.limit).ravel()
+
+
+def best_inputs(sc: Scenario, window: Window, kind: str = 'afc', max_iterations: int = 500,
+                guesses: Optional[Dict[str, Replay]] = None) -> Best:
+    """
+    Search the best voltages over ``window`` from the state ``kind``'s run reached there.
+
+    The search starts from the segment means of each replayed controller's voltages
+    (``guesses``, by default a replay of every controller of ``sc``) and keeps the best.
+    """
+    from scipy.optimize import minimize   # scipy is slow to import; only needed here
+    window.validate(sc)
+    t0 = time.perf_counter()
+    guesses = guesses or {k: replay(sc, k) for k in sc.controllers}
+    rep = guesses[kind]
+    problem = _Problem(sc, rep, window)
+    own = problem.errors(rep.states[:, problem.a:problem.b + 1])
+    bounds = [(-problem.limit, problem.limit)] * (2 * problem.segments)
+    best_v, best_cost, starts = None, math.inf, []
+    for name, other in guesses.items():
+        found = minimize(problem.cost_and_gradient, problem.guess(other.voltages), jac=True,
+                         method='L-BFGS-B', bounds=bounds,
+                         options={'maxiter': max_iterations})
+        starts.append((name, float(found.fun)))
+        if found.fun < best_cost:
+            best_v, best_cost = found.x, float(found.fun)
+    states = problem.trajectory(best_v)
+    sq = problem.errors(states)
+    err_run = ((rep.series['raw_pitch'] - rep.series['pitch']) ** 2
+               + (rep.series['raw_yaw'] - rep.series['yaw']) ** 2)
+    at_ticks = states[:, problem.every::problem.every]
+    series = {'t': problem.t, 'pitch': at_ticks[0], 'yaw': at_ticks[2],
+              'raw_pitch': problem.raw[0], 'raw_yaw': problem.raw[1]}
+    return Best(scenario=sc.name, controller=kind, window=window, ticks=problem.t.size,
+                run_ticks=err_run.size, sumsq=(float(sq[0].sum()), float(sq[1].sum())),
+                controller_sumsq=(float(own[0].sum()), float(own[1].sum())),
+                run_sumsq=float(err_run.sum()), voltages=best_v.reshape(2, problem.segments),
+                series=series, starts=starts, evaluations=problem.evaluations,
+                wall=time.perf_counter() - t0)
+
+
+def report(best: Best, reference_rmse: Dict[str, float], since: Optional[float]) -> str:
+    """Return the lines ``main`` prints for ``best``; ``reference_rmse`` per controller."""
+    w = best.window
+    dt = w.segment
+    lines = [
+        f'{best.scenario}: window {w.start:g} .. {w.end:g} s from the state of the '
+        f'{best.controller} run, voltages held {dt:g} s; {best.evaluations} runs of the window, '
+        f'{best.wall:.0f} s',
+        f'  squared raw error summed over the {best.ticks} ticks of the window [rad^2]:',
+        f'    {best.controller:4s} pitch {best.controller_sumsq[0]:.2f}, yaw '
+        f'{best.controller_sumsq[1]:.2f}, both {sum(best.controller_sumsq):.2f}',
+        f'    best pitch {best.sumsq[0]:.2f}, yaw {best.sumsq[1]:.2f}, both '
+        f'{sum(best.sumsq):.2f}  (from each guess: '
+        + ', '.join(f'{name} {cost:.3f}' for name, cost in best.starts) + ')',
+        f'  run RMSE raw [rad]: {best.controller} '
+        f'{math.sqrt(best.run_sumsq / best.run_ticks):.4f}; had it flown the window as the '
+        f'best input {best.rmse_if_best():.4f}; any run erring only in the window, at best, '
+        f'{best.rmse_floor():.4f}',
+    ]
+    for kind, rmse in reference_rmse.items():
+        lines.append(f'    as ratios to the {kind} run ({rmse:.4f}): '
+                     f'{best.rmse_if_best() / rmse:.2f} and {best.rmse_floor() / rmse:.2f}')
+    if since is not None:
+        lines.append(f'  back within 0.05 rad for 2 s after the end of the overload at '
+                     f'{since:g} s: best input {best.recovery(since):.2f} s (goal '
+                     f'{RECOVERY_GOAL:g} s)')
+    return '\n'.join(lines)
+
+
+def main(argv=None) -> int:
+    """Command line: the best input over a window of a paper-suite scenario."""
+    names = [sc.name for sc in experiments.paper_suite()]
+    ap = argparse.ArgumentParser(
+        prog='python -m trms_afc.simulation.oracle',
+        description='The lowest raw-reference error any input within the voltage limit '
+                    'could reach over a window of a scenario, from the state of a controller run.')
+    ap.add_argument('--scenario', required=True, choices=names)
+    ap.add_argument('--window', nargs=2, type=float, required=True, metavar=('START', 'END'),
+                    help='window [s]; its end must leave room for the recovery hold')
+    ap.add_argument('--segment', type=float, default=0.1, help='voltage hold [s]')
+    ap.add_argument('--controller', default='afc', choices=('afc', 'pid'),
+                    help='whose run gives the state at the start of the window')
+    ap.add_argument('--max-iterations', type=int, default=500)
+    args = ap.parse_args(argv)
+    sc = next(s for s in experiments.paper_suite() if s.name == args.scenario)
+    window = Window(args.window[0], args.window[1], args.segment)
+    try:
+        window.validate(sc)
+    except ValueError as err:
+        ap.error(str(err))
+    guesses = {k: replay(sc, k) for k in sc.controllers}
+    best = best_inputs(sc, window, args.controller, args.max_iterations, guesses)
+    rmse = {}
+    for kind, rep in guesses.items():
+        s = rep.series
+        rmse[kind] = math.sqrt(float(np.mean((s['raw_pitch'] - s['pitch']) ** 2
+                                             + (s['raw_yaw'] - s['yaw']) ** 2)))
+    print(report(best, rmse, experiments.overload_end(sc)))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
