@@ -44,10 +44,14 @@ def _short():
 
 def test_a_lane_of_the_monte_carlo_is_that_variant_run_alone():
     from dataclasses import replace
-    sc = _short()
+    sc = replace(_short(), plant_scale={'Mg': 1.1}, monte_carlo_variants=3)
     variants = monte_carlo.draw_variants(3, 0.2, sc.seed)
     batch = monte_carlo.run_batch(sc, 'afc', variants)
-    alone = simulate(replace(sc, seed=variants.seeds[1], plant_scale=variants.scales[1]), 'afc')
+    one = monte_carlo.variant_scenario(sc, variants, 1)
+    # The variant's factors multiply the scenario's own scaling.
+    assert one.plant_scale['Mg'] == pytest.approx(1.1 * variants.scales[1]['Mg'])
+    assert one.seed == variants.seeds[1] and one.monte_carlo_variants == 0
+    alone = simulate(one, 'afc')
     assert batch.metrics['rmse_raw'][1] == pytest.approx(alone.metrics['rmse_raw'], rel=1e-9)
 
 

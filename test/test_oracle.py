@@ -47,9 +47,15 @@ def test_gradient_is_that_of_the_cost(step_runs):
     assert cost == pytest.approx(float(problem.errors(problem.trajectory(v)).sum()))
 
 
-def test_best_input_beats_both_controllers_within_the_limit(step_runs):
+@pytest.fixture(scope='module')
+def best_step(step_runs):
     sc, runs = step_runs
-    best = oracle.best_inputs(sc, oracle.Window(1.0, 3.0, 0.25), 'afc', guesses=runs)
+    return oracle.best_inputs(sc, oracle.Window(1.0, 3.0, 0.25), 'afc', guesses=runs)
+
+
+def test_best_input_beats_both_controllers_within_the_limit(step_runs, best_step):
+    sc, runs = step_runs
+    best = best_step
     assert best.ticks == 1000
     assert np.all(np.abs(best.voltages) <= sc.u_limit)
     assert sum(best.sumsq) < 0.95 * sum(best.controller_sumsq)
@@ -59,6 +65,23 @@ def test_best_input_beats_both_controllers_within_the_limit(step_runs):
     # The best input's own trajectory gives the sums it reports.
     err = [(best.series['raw_' + axis] - best.series[axis]) ** 2 for axis in ('pitch', 'yaw')]
     assert (float(err[0].sum()), float(err[1].sum())) == pytest.approx(best.sumsq)
+    s = runs['afc'].series
+    window = (s['t'] > 1.0 + 1e-9) & (s['t'] <= 3.0 + 1e-9)
+    shaping = [float(np.sum((s['raw_' + a][window] - s['ref_' + a][window]) ** 2))
+               for a in ('pitch', 'yaw')]
+    assert best.shaping_sumsq == pytest.approx(shaping)
+    assert best.shaping_sumsq[1] > 0.0
+
+
+def test_the_report_gives_the_budget_outside_the_window(best_step):
+    floor = best_step.rmse_floor()
+    # A goal below what the window alone scores leaves nothing; one above it leaves room.
+    tight = oracle.report(best_step, {'pid': floor / 0.7 * 0.99}, None)
+    assert 'none: the best window alone is above it' in tight
+    loose = oracle.report(best_step, {'pid': floor / 0.7 * 1.5}, 2.0)
+    budget = best_step.budget_outside(floor * 1.5)
+    assert budget > 0.0 and f'at most {budget:.1f} rad^2' in loose
+    assert 'after the end of the overload at 2 s: best input' in loose
 
 
 @pytest.mark.parametrize('window, words', [
@@ -77,3 +100,18 @@ def test_the_command_refuses_a_bad_window(capsys):
         oracle.main(['--scenario', 'test4_step_wind', '--window', '5', '70'])
     assert stop.value.code == 2
     assert 'start < end <= 60' in capsys.readouterr().err
+
+
+def test_variants_are_those_of_the_monte_carlo():
+    from trms_afc.simulation import monte_carlo
+    sc = replace(_step(), monte_carlo_variants=5)
+    lines = []
+    out = oracle.variants_report(sc, oracle.Window(1.0, 2.0, 0.25), 2, 50, workers=1,
+                                 log=lines.append)
+    assert len(out) == 2 and len(lines) == 4
+    batch = monte_carlo.run_batch(sc, 'pid', monte_carlo.draw_variants(5, 0.2, sc.seed))
+    for i, (best, rmse) in enumerate(out):
+        assert rmse['pid'] == pytest.approx(batch.metrics['rmse_raw'][i], rel=1e-9)
+        assert best.starts[0][0] == 'afc' and len(best.starts) == 1
+        assert best.rmse_floor() < best.rmse_if_best()
+    assert lines[-1].startswith('  over the 2: afc/pid median')

@@ -10,6 +10,7 @@ their own (``STREAM``), not from those of the tuning scenarios. Figures are on `
 """
 
 from dataclasses import dataclass
+from dataclasses import replace
 import math
 from typing import Dict
 from typing import List
@@ -52,6 +53,14 @@ def draw_variants(n: int, spread: float = DEFAULT_SPREAD, seed: int = 0) -> Vari
     factors = rng.uniform(1.0 - spread, 1.0 + spread, size=(n, len(UNCERTAIN)))
     scales = [{name: float(f) for name, f in zip(UNCERTAIN, row)} for row in factors]
     return Variants(seeds, scales)
+
+
+def variant_scenario(sc: Scenario, variants: Variants, i: int) -> Scenario:
+    """Return variant ``i`` of ``sc`` as a scenario of its own: lane i of ``run_batch``."""
+    scale = dict(sc.plant_scale)
+    for name, factor in variants.scales[i].items():
+        scale[name] = scale.get(name, 1.0) * factor
+    return replace(sc, seed=variants.seeds[i], plant_scale=scale, monte_carlo_variants=0)
 
 
 def run_batch(sc: Scenario, kind: str, variants: Variants,

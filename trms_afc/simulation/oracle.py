@@ -8,9 +8,10 @@ L-BFGS-B, for the voltages (held over ``segment`` seconds each, within the limit
 minimise the squared raw-reference error over the window. That input knows the plant, the
 wind and the reference in advance and sees the true state, which no controller does: the
 error it leaves is a floor for every controller from that state, up to the search finding
-its optimum (it starts from each scenario controller's own voltages, and the result is
-checked against a finer ``segment``; `docs/tuning.md` gives the runs). Before the window
-the controller's run is replayed exactly, so no input acts on a step before it is asked.
+its optimum (it starts from each scenario controller's own voltages; the README's Table III
+section gives the runs, with a finer ``segment`` and a longer window beside them). Before
+the window the controller's run is replayed exactly, so no input acts on a step before it
+is asked for.
 
 ``python -m trms_afc.simulation.oracle --scenario NAME --window START END`` prints it.
 """
@@ -24,6 +25,7 @@ from dataclasses import field
 from typing import Dict
 from typing import List
 from typing import Optional
+from typing import Sequence
 from typing import Tuple
 
 import numpy as np
@@ -31,6 +33,7 @@ import numpy as np
 from trms_afc.physics.plant import integrate
 from trms_afc.physics.plant import N_STATES
 from trms_afc.simulation import experiments
+from trms_afc.simulation import monte_carlo
 from trms_afc.simulation.closed_loop import disturbance_segments
 from trms_afc.simulation.closed_loop import scenario_plant
 from trms_afc.simulation.closed_loop import RECOVERY_GOAL
@@ -87,6 +90,7 @@ class Best:
     run_ticks: int              # control ticks in the whole run
     sumsq: Tuple[float, float]              # best input: pitch, yaw [rad^2]
     controller_sumsq: Tuple[float, float]   # the controller's own, same ticks
+    shaping_sumsq: Tuple[float, float]      # the shaped reference's own, same ticks
     run_sumsq: float            # the controller over its whole run, both axes
     voltages: np.ndarray        # (2, segments) best main and tail voltages [V]
     series: Dict[str, np.ndarray]   # t, pitch, yaw, raw_pitch, raw_yaw over the window
@@ -102,6 +106,15 @@ class Best:
         """Return the controller's run RMSE [rad] had it flown the window as the best input."""
         rest = self.run_sumsq - sum(self.controller_sumsq)
         return math.sqrt((rest + sum(self.sumsq)) / self.run_ticks)
+
+    def budget_outside(self, rmse: float) -> float:
+        """
+        Return the squared error [rad^2] the ticks outside the window may hold.
+
+        That is, for a run RMSE of ``rmse`` [rad] with the window flown as the best input;
+        negative if the window alone exceeds it.
+        """
+        return rmse * rmse * self.run_ticks - sum(self.sumsq)
 
     def recovery(self, since: float) -> float:
         """Return when [s after ``since``] the best input is back, as ``recovery_time``."""
@@ -145,6 +158,8 @@ class _Problem:
         self.w = np.ascontiguousarray(rep.torques[:, self.a:self.b])
         ticks = slice(first + 1, self.b // self.every + 1)
         self.raw = np.vstack((rep.series['raw_pitch'][ticks], rep.series['raw_yaw'][ticks]))
+        self.shaped = np.vstack((rep.series['ref_pitch'][ticks],
+                                 rep.series['ref_yaw'][ticks]))
         self.t = rep.series['t'][ticks]
         self.limit = float(sc.u_limit)
         self.evaluations = 0
@@ -153,7 +168,7 @@ class _Problem:
         return np.repeat(v.reshape(2, self.segments), self.seg, axis=1)
 
     def errors(self, states: np.ndarray) -> np.ndarray:
-        """Return the squared errors (2, ticks) of states (7, K + 1) from the window's start."""
+        """Return the squared error (2, ticks) of states (7, K + 1) from the window's start."""
         at_ticks = states[:, self.every::self.every]
         return (self.raw - at_ticks[(0, 2), :]) ** 2
 
@@ -192,12 +207,14 @@ class _Problem:
 
 
 def best_inputs(sc: Scenario, window: Window, kind: str = 'afc', max_iterations: int = 500,
-                guesses: Optional[Dict[str, Replay]] = None) -> Best:
+                guesses: Optional[Dict[str, Replay]] = None,
+                starts: Sequence[str] = ()) -> Best:
     """
     Search the best voltages over ``window`` from the state ``kind``'s run reached there.
 
-    The search starts from the segment means of each replayed controller's voltages
-    (``guesses``, by default a replay of every controller of ``sc``) and keeps the best.
+    The search starts from the segment means of the voltages of each replayed controller
+    named in ``starts`` (all of ``guesses`` if empty; ``guesses`` by default a replay of
+    every controller of ``sc``) and keeps the best.
     """
     from scipy.optimize import minimize   # scipy is slow to import; only needed here
     window.validate(sc)
@@ -207,12 +224,12 @@ def best_inputs(sc: Scenario, window: Window, kind: str = 'afc', max_iterations:
     problem = _Problem(sc, rep, window)
     own = problem.errors(rep.states[:, problem.a:problem.b + 1])
     bounds = [(-problem.limit, problem.limit)] * (2 * problem.segments)
-    best_v, best_cost, starts = None, math.inf, []
-    for name, other in guesses.items():
-        found = minimize(problem.cost_and_gradient, problem.guess(other.voltages), jac=True,
-                         method='L-BFGS-B', bounds=bounds,
+    best_v, best_cost, found_from = None, math.inf, []
+    for name in starts or guesses:
+        found = minimize(problem.cost_and_gradient, problem.guess(guesses[name].voltages),
+                         jac=True, method='L-BFGS-B', bounds=bounds,
                          options={'maxiter': max_iterations})
-        starts.append((name, float(found.fun)))
+        found_from.append((name, float(found.fun)))
         if found.fun < best_cost:
             best_v, best_cost = found.x, float(found.fun)
     states = problem.trajectory(best_v)
@@ -225,12 +242,15 @@ def best_inputs(sc: Scenario, window: Window, kind: str = 'afc', max_iterations:
     return Best(scenario=sc.name, controller=kind, window=window, ticks=problem.t.size,
                 run_ticks=err_run.size, sumsq=(float(sq[0].sum()), float(sq[1].sum())),
                 controller_sumsq=(float(own[0].sum()), float(own[1].sum())),
+                shaping_sumsq=tuple(float(v) for v in
+                                    ((problem.raw - problem.shaped) ** 2).sum(axis=1)),
                 run_sumsq=float(err_run.sum()), voltages=best_v.reshape(2, problem.segments),
-                series=series, starts=starts, evaluations=problem.evaluations,
+                series=series, starts=found_from, evaluations=problem.evaluations,
                 wall=time.perf_counter() - t0)
 
 
-def report(best: Best, reference_rmse: Dict[str, float], since: Optional[float]) -> str:
+def report(best: Best, reference_rmse: Dict[str, float], since: Optional[float],
+           goal_ratio: float = 0.7, limit: float = 2.5) -> str:
     """Return the lines ``main`` prints for ``best``; ``reference_rmse`` per controller."""
     w = best.window
     dt = w.segment
@@ -244,19 +264,84 @@ def report(best: Best, reference_rmse: Dict[str, float], since: Optional[float])
         f'    best pitch {best.sumsq[0]:.2f}, yaw {best.sumsq[1]:.2f}, both '
         f'{sum(best.sumsq):.2f}  (from each guess: '
         + ', '.join(f'{name} {cost:.3f}' for name, cost in best.starts) + ')',
+        f'    shaped reference alone (followed exactly) pitch {best.shaping_sumsq[0]:.2f}, '
+        f'yaw {best.shaping_sumsq[1]:.2f}, both {sum(best.shaping_sumsq):.2f}',
+        f'  best input: pitch {np.min(best.series["pitch"]):+.3f} .. '
+        f'{np.max(best.series["pitch"]):+.3f} rad, yaw {np.min(best.series["yaw"]):+.3f} .. '
+        f'{np.max(best.series["yaw"]):+.3f} rad; main motor at +/-limit '
+        f'{np.mean(best.voltages[0] >= limit - 1e-9):.0%} / '
+        f'{np.mean(best.voltages[0] <= -limit + 1e-9):.0%} of the window, tail '
+        f'{np.mean(best.voltages[1] >= limit - 1e-9):.0%} / '
+        f'{np.mean(best.voltages[1] <= -limit + 1e-9):.0%}',
         f'  run RMSE raw [rad]: {best.controller} '
         f'{math.sqrt(best.run_sumsq / best.run_ticks):.4f}; had it flown the window as the '
         f'best input {best.rmse_if_best():.4f}; any run erring only in the window, at best, '
         f'{best.rmse_floor():.4f}',
     ]
+    outside = best.run_ticks - best.ticks
+    own_outside = best.run_sumsq - sum(best.controller_sumsq)
     for kind, rmse in reference_rmse.items():
         lines.append(f'    as ratios to the {kind} run ({rmse:.4f}): '
                      f'{best.rmse_if_best() / rmse:.2f} and {best.rmse_floor() / rmse:.2f}')
+        budget = best.budget_outside(goal_ratio * rmse)
+        room = (f'at most {budget:.1f} rad^2 (RMS {math.sqrt(budget / outside):.4f} rad)'
+                if budget >= 0.0 else 'none: the best window alone is above it')
+        lines.append(f'    a ratio of {goal_ratio:g} to it leaves the {outside} ticks outside '
+                     f'the window {room}; the {best.controller} run has {own_outside:.1f} '
+                     f'there (RMS {math.sqrt(own_outside / outside):.4f} rad)')
     if since is not None:
         lines.append(f'  back within 0.05 rad for 2 s after the end of the overload at '
                      f'{since:g} s: best input {best.recovery(since):.2f} s (goal '
                      f'{RECOVERY_GOAL:g} s)')
     return '\n'.join(lines)
+
+
+def run_rmse(rep: Replay) -> float:
+    """Return the RMSE [rad] of the Euclidean raw-reference error of a replayed run."""
+    s = rep.series
+    return math.sqrt(float(np.mean((s['raw_pitch'] - s['pitch']) ** 2
+                                   + (s['raw_yaw'] - s['yaw']) ** 2)))
+
+
+def _variant(job):
+    """Pool job: the best input of one Monte Carlo variant, from the AFC's state."""
+    sc, window, max_iterations = job
+    guesses = {k: replay(sc, k) for k in sc.controllers}
+    best = best_inputs(sc, window, 'afc', max_iterations, guesses, starts=('afc',))
+    return best, {k: run_rmse(rep) for k, rep in guesses.items()}
+
+
+def variants_report(sc: Scenario, window: Window, count: int, max_iterations: int,
+                    workers: int = 2, log=print) -> List[Tuple[Best, Dict[str, float]]]:
+    """Run the best input on the first ``count`` Monte Carlo variants of ``sc``; log each."""
+    import multiprocessing
+    variants = monte_carlo.draw_variants(sc.monte_carlo_variants or count,
+                                         sc.monte_carlo_spread, sc.seed)
+    count = min(count, len(variants.seeds))
+    jobs = [(monte_carlo.variant_scenario(sc, variants, i), window, max_iterations)
+            for i in range(count)]
+    since = experiments.overload_end(sc)
+    log(f'{sc.name}: the first {count} of its {len(variants.seeds)} Monte Carlo variants, '
+        f'window {window.start:g} .. {window.end:g} s from the state of the AFC run; run RMSE '
+        'raw [rad] (ratios to the PID)')
+    out = []
+    with multiprocessing.get_context('fork').Pool(max(1, workers)) as pool:
+        for i, (best, rmse) in enumerate(pool.imap(_variant, jobs)):
+            back = '' if since is None else f'; best input back in {best.recovery(since):.2f} s'
+            log(f'  variant {i:3d} seed {jobs[i][0].seed}: afc {rmse["afc"]:.4f}, pid '
+                f'{rmse["pid"]:.4f} ({rmse["afc"] / rmse["pid"]:.2f}); erring only in the '
+                f'window, at best, {best.rmse_floor():.4f} ({best.rmse_floor() / rmse["pid"]:.2f})'
+                f'; the afc with the best window {best.rmse_if_best():.4f} '
+                f'({best.rmse_if_best() / rmse["pid"]:.2f}){back}')
+            out.append((best, rmse))
+    floors = np.array([b.rmse_floor() / r['pid'] for b, r in out])
+    if_best = np.array([b.rmse_if_best() / r['pid'] for b, r in out])
+    afc = np.array([r['afc'] / r['pid'] for _, r in out])
+    log(f'  over the {count}: afc/pid median {np.median(afc):.2f}; best window alone / pid '
+        f'median {np.median(floors):.2f} (min {floors.min():.2f}, max {floors.max():.2f}); '
+        f'afc with the best window / pid median {np.median(if_best):.2f} '
+        f'(min {if_best.min():.2f}, max {if_best.max():.2f})')
+    return out
 
 
 def main(argv=None) -> int:
@@ -273,21 +358,28 @@ def main(argv=None) -> int:
     ap.add_argument('--controller', default='afc', choices=('afc', 'pid'),
                     help='whose run gives the state at the start of the window')
     ap.add_argument('--max-iterations', type=int, default=500)
+    ap.add_argument('--goal-ratio', type=float, default=0.7,
+                    help='RMSE ratio to each controller the budget outside the window is '
+                         'given for (issue 11: 0.7)')
+    ap.add_argument('--variants', type=int, default=0, metavar='N',
+                    help='instead, the first N variants of the Monte Carlo of the scenario, '
+                         'each from the state of its AFC run, two at a time')
     args = ap.parse_args(argv)
     sc = next(s for s in experiments.paper_suite() if s.name == args.scenario)
     window = Window(args.window[0], args.window[1], args.segment)
     try:
         window.validate(sc)
+        if args.variants < 0:
+            raise ValueError(f'--variants must be >= 0, got {args.variants}')
     except ValueError as err:
         ap.error(str(err))
+    if args.variants:
+        variants_report(sc, window, args.variants, args.max_iterations)
+        return 0
     guesses = {k: replay(sc, k) for k in sc.controllers}
     best = best_inputs(sc, window, args.controller, args.max_iterations, guesses)
-    rmse = {}
-    for kind, rep in guesses.items():
-        s = rep.series
-        rmse[kind] = math.sqrt(float(np.mean((s['raw_pitch'] - s['pitch']) ** 2
-                                             + (s['raw_yaw'] - s['yaw']) ** 2)))
-    print(report(best, rmse, experiments.overload_end(sc)))
+    rmse = {kind: run_rmse(rep) for kind, rep in guesses.items()}
+    print(report(best, rmse, experiments.overload_end(sc), args.goal_ratio, sc.u_limit))
     return 0
 
 
