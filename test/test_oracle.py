@@ -115,3 +115,17 @@ def test_variants_are_those_of_the_monte_carlo():
         assert best.starts[0][0] == 'afc' and len(best.starts) == 1
         assert best.rmse_floor() < best.rmse_if_best()
     assert lines[-1].startswith('  over the 2: afc/pid median')
+
+
+def test_variants_of_an_overload_say_when_each_is_back():
+    from trms_afc.physics.wind import Gust
+    gust = next(s for s in experiments.overload_scenarios(6.0) if s.name == 'overload_gust7')
+    sc = replace(gust, wind=replace(gust.wind, gusts=[Gust(1.0, 3.2, 1.9)]),
+                 monte_carlo_variants=3)
+    end = experiments.overload_end(sc)
+    assert end == pytest.approx(2.0)
+    lines = []
+    oracle.variants_report(sc, oracle.Window(2.0, 5.5, 0.5), 1, 20, workers=1,
+                           log=lines.append)
+    assert '; back in: afc ' in lines[1] and ' s, best input ' in lines[1]
+    assert lines[-1].startswith('  back within 5 s: afc in ') and lines[-1].endswith('of the 1')

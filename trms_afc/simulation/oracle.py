@@ -308,7 +308,10 @@ def _variant(job):
     sc, window, max_iterations = job
     guesses = {k: replay(sc, k) for k in sc.controllers}
     best = best_inputs(sc, window, 'afc', max_iterations, guesses, starts=('afc',))
-    return best, {k: run_rmse(rep) for k, rep in guesses.items()}
+    since = experiments.overload_end(sc)
+    back = (None if since is None
+            else experiments.recovery_time(guesses['afc'].series, since))
+    return best, {k: run_rmse(rep) for k, rep in guesses.items()}, back
 
 
 def variants_report(sc: Scenario, window: Window, count: int, max_iterations: int,
@@ -324,16 +327,18 @@ def variants_report(sc: Scenario, window: Window, count: int, max_iterations: in
     log(f'{sc.name}: the first {count} of its {len(variants.seeds)} Monte Carlo variants, '
         f'window {window.start:g} .. {window.end:g} s from the state of the AFC run; run RMSE '
         'raw [rad] (ratios to the PID)')
-    out = []
+    out, backs = [], []
     with multiprocessing.get_context('fork').Pool(max(1, workers)) as pool:
-        for i, (best, rmse) in enumerate(pool.imap(_variant, jobs)):
-            back = '' if since is None else f'; best input back in {best.recovery(since):.2f} s'
+        for i, (best, rmse, afc_back) in enumerate(pool.imap(_variant, jobs)):
+            back = ('' if since is None else f'; back in: afc {afc_back:.2f} s, best input '
+                    f'{best.recovery(since):.2f} s')
             log(f'  variant {i:3d} seed {jobs[i][0].seed}: afc {rmse["afc"]:.4f}, pid '
                 f'{rmse["pid"]:.4f} ({rmse["afc"] / rmse["pid"]:.2f}); erring only in the '
                 f'window, at best, {best.rmse_floor():.4f} ({best.rmse_floor() / rmse["pid"]:.2f})'
                 f'; the afc with the best window {best.rmse_if_best():.4f} '
                 f'({best.rmse_if_best() / rmse["pid"]:.2f}){back}')
             out.append((best, rmse))
+            backs.append((afc_back, best.recovery(since) if since is not None else None))
     floors = np.array([b.rmse_floor() / r['pid'] for b, r in out])
     if_best = np.array([b.rmse_if_best() / r['pid'] for b, r in out])
     afc = np.array([r['afc'] / r['pid'] for _, r in out])
@@ -341,6 +346,10 @@ def variants_report(sc: Scenario, window: Window, count: int, max_iterations: in
         f'median {np.median(floors):.2f} (min {floors.min():.2f}, max {floors.max():.2f}); '
         f'afc with the best window / pid median {np.median(if_best):.2f} '
         f'(min {if_best.min():.2f}, max {if_best.max():.2f})')
+    if since is not None:
+        log(f'  back within {RECOVERY_GOAL:g} s: afc in '
+            f'{sum(a <= RECOVERY_GOAL for a, _ in backs)}, the best input in '
+            f'{sum(b <= RECOVERY_GOAL for _, b in backs)} of the {count}')
     return out
 
 
