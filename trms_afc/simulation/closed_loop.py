@@ -338,11 +338,17 @@ def _sensing(sc: Scenario, ideal_sensing: Optional[bool]) -> SensingParams:
     return SensingParams(**{**sc.sensing.__dict__, 'ideal': bool(ideal_sensing)})
 
 
-def scenario_plant(sc: Scenario, scale: Dict[str, float] = None):
-    """Return the plant parameters of ``sc``, each scaled by ``scale`` [factor] on top."""
-    merged = dict(sc.plant_scale)
+def combined_scale(base: Dict[str, float], scale: Dict[str, float]) -> Dict[str, float]:
+    """Return the factors of ``base`` times those of ``scale`` (a factor left out is 1)."""
+    merged = dict(base)
     for name, factor in (scale or {}).items():
         merged[name] = merged.get(name, 1.0) * float(factor)
+    return merged
+
+
+def scenario_plant(sc: Scenario, scale: Dict[str, float] = None):
+    """Return the plant parameters of ``sc``, each scaled by ``scale`` [factor] on top."""
+    merged = combined_scale(sc.plant_scale, scale)
     return make_params(sc.plant_preset, merged, dict(sc.plant_overrides, u_limit=sc.u_limit),
                        plant_file.base(sc.plant_file))
 

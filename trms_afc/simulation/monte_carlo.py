@@ -21,6 +21,7 @@ import numpy as np
 
 from trms_afc.physics.plant import UNCERTAIN
 from trms_afc.simulation.closed_loop import BatchResult
+from trms_afc.simulation.closed_loop import combined_scale
 from trms_afc.simulation.closed_loop import RECOVERY_GOAL
 from trms_afc.simulation.closed_loop import RECOVERY_HOLD
 from trms_afc.simulation.closed_loop import RECOVERY_TOLERANCE
@@ -57,10 +58,9 @@ def draw_variants(n: int, spread: float = DEFAULT_SPREAD, seed: int = 0) -> Vari
 
 def variant_scenario(sc: Scenario, variants: Variants, i: int) -> Scenario:
     """Return variant ``i`` of ``sc`` as a scenario of its own: lane i of ``run_batch``."""
-    scale = dict(sc.plant_scale)
-    for name, factor in variants.scales[i].items():
-        scale[name] = scale.get(name, 1.0) * factor
-    return replace(sc, seed=variants.seeds[i], plant_scale=scale, monte_carlo_variants=0)
+    return replace(sc, seed=variants.seeds[i],
+                   plant_scale=combined_scale(sc.plant_scale, variants.scales[i]),
+                   monte_carlo_variants=0)
 
 
 def run_batch(sc: Scenario, kind: str, variants: Variants,
