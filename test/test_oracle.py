@@ -115,6 +115,19 @@ def test_variants_are_those_of_the_monte_carlo():
         assert best.starts[0][0] == 'afc' and len(best.starts) == 1
         assert best.rmse_floor() < best.rmse_if_best()
     assert lines[-1].startswith('  over the 2: afc/pid median')
+    assert 'after the window, mean pitch error / main motor at its limit: afc ' in lines[1]
+
+
+def test_pitch_after_is_the_sag_and_the_time_at_the_limit_past_a_time():
+    t = np.arange(10) * 0.5
+    series = {'t': t, 'raw_pitch': np.full(10, 0.2),
+              'pitch': np.where(t > 2.0, 0.1, 0.3),
+              'u_main': np.array([0, 0, 0, 0, 0, 2.5, -2.5, 1.0, 2.5, 2.4])}
+    rep = oracle.Replay('afc', np.zeros((7, 1)), np.zeros((2, 0)), np.zeros((2, 0)), series,
+                        2)
+    mean, share = oracle.pitch_after(rep, 2.0, 2.5)
+    assert mean == pytest.approx(0.1)
+    assert share == pytest.approx(3 / 5)
 
 
 def test_variants_of_an_overload_say_when_each_is_back():

@@ -311,7 +311,21 @@ def _variant(job):
     since = experiments.overload_end(sc)
     back = (None if since is None
             else experiments.recovery_time(guesses['afc'].series, since))
-    return best, {k: run_rmse(rep) for k, rep in guesses.items()}, back
+    after = {k: pitch_after(rep, window.end, sc.u_limit) for k, rep in guesses.items()}
+    return best, {k: run_rmse(rep) for k, rep in guesses.items()}, back, after
+
+
+def pitch_after(rep: Replay, t: float, u_limit: float) -> Tuple[float, float]:
+    """
+    Return the mean raw pitch error [rad] after ``t`` and the main motor's share at its limit.
+
+    A positive mean with the motor often at ``u_limit`` [V] is a beam left below its
+    reference: too little thrust, or a controller that asks too little.
+    """
+    s = rep.series
+    late = s['t'] > t
+    return (float(np.mean(s['raw_pitch'][late] - s['pitch'][late])),
+            float(np.mean(np.abs(s['u_main'][late]) >= u_limit - 1e-9)))
 
 
 def variants_report(sc: Scenario, window: Window, count: int, max_iterations: int,
@@ -329,9 +343,12 @@ def variants_report(sc: Scenario, window: Window, count: int, max_iterations: in
         'raw [rad] (ratios to the PID)')
     out, backs = [], []
     with multiprocessing.get_context('fork').Pool(max(1, workers)) as pool:
-        for i, (best, rmse, afc_back) in enumerate(pool.imap(_variant, jobs)):
+        for i, (best, rmse, afc_back, after) in enumerate(pool.imap(_variant, jobs)):
             back = ('' if since is None else f'; back in: afc {afc_back:.2f} s, best input '
                     f'{best.recovery(since):.2f} s')
+            back += ('; after the window, mean pitch error / main motor at its limit: ' +
+                     ', '.join(f'{k} {m:+.3f} rad / {share:.0%}'
+                               for k, (m, share) in after.items()))
             log(f'  variant {i:3d} seed {jobs[i][0].seed}: afc {rmse["afc"]:.4f}, pid '
                 f'{rmse["pid"]:.4f} ({rmse["afc"] / rmse["pid"]:.2f}); erring only in the '
                 f'window, at best, {best.rmse_floor():.4f} ({best.rmse_floor() / rmse["pid"]:.2f})'
