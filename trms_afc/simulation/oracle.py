@@ -32,6 +32,7 @@ import numpy as np
 
 from trms_afc.physics.plant import integrate
 from trms_afc.physics.plant import N_STATES
+from trms_afc.physics.plant import U_LIMIT
 from trms_afc.simulation import experiments
 from trms_afc.simulation import monte_carlo
 from trms_afc.simulation.closed_loop import disturbance_segments
@@ -119,6 +120,12 @@ class Best:
     def recovery(self, since: float) -> float:
         """Return when [s after ``since``] the best input is back, as ``recovery_time``."""
         return experiments.recovery_time(self.series, since)
+
+
+def raw_errors(series: Dict[str, np.ndarray]) -> np.ndarray:
+    """Return the squared Euclidean raw-reference error [rad^2] of each sample of a log."""
+    return ((series['raw_pitch'] - series['pitch']) ** 2
+            + (series['raw_yaw'] - series['yaw']) ** 2)
 
 
 def disturbance(sc: Scenario) -> np.ndarray:
@@ -234,8 +241,7 @@ def best_inputs(sc: Scenario, window: Window, kind: str = 'afc', max_iterations:
             best_v, best_cost = found.x, float(found.fun)
     states = problem.trajectory(best_v)
     sq = problem.errors(states)
-    err_run = ((rep.series['raw_pitch'] - rep.series['pitch']) ** 2
-               + (rep.series['raw_yaw'] - rep.series['yaw']) ** 2)
+    err_run = raw_errors(rep.series)
     at_ticks = states[:, problem.every::problem.every]
     series = {'t': problem.t, 'pitch': at_ticks[0], 'yaw': at_ticks[2],
               'raw_pitch': problem.raw[0], 'raw_yaw': problem.raw[1]}
@@ -250,14 +256,13 @@ def best_inputs(sc: Scenario, window: Window, kind: str = 'afc', max_iterations:
 
 
 def report(best: Best, reference_rmse: Dict[str, float], since: Optional[float],
-           goal_ratio: float = 0.7, limit: float = 2.5) -> str:
+           goal_ratio: float = 0.7, limit: float = U_LIMIT) -> str:
     """Return the lines ``main`` prints for ``best``; ``reference_rmse`` per controller."""
     w = best.window
-    dt = w.segment
     lines = [
         f'{best.scenario}: window {w.start:g} .. {w.end:g} s from the state of the '
-        f'{best.controller} run, voltages held {dt:g} s; {best.evaluations} runs of the window, '
-        f'{best.wall:.0f} s',
+        f'{best.controller} run, voltages held {w.segment:g} s; {best.evaluations} runs of '
+        f'the window, {best.wall:.0f} s',
         f'  squared raw error summed over the {best.ticks} ticks of the window [rad^2]:',
         f'    {best.controller:4s} pitch {best.controller_sumsq[0]:.2f}, yaw '
         f'{best.controller_sumsq[1]:.2f}, both {sum(best.controller_sumsq):.2f}',
@@ -298,9 +303,7 @@ def report(best: Best, reference_rmse: Dict[str, float], since: Optional[float],
 
 def run_rmse(rep: Replay) -> float:
     """Return the RMSE [rad] of the Euclidean raw-reference error of a replayed run."""
-    s = rep.series
-    return math.sqrt(float(np.mean((s['raw_pitch'] - s['pitch']) ** 2
-                                   + (s['raw_yaw'] - s['yaw']) ** 2)))
+    return math.sqrt(float(np.mean(raw_errors(rep.series))))
 
 
 def _variant(job):
