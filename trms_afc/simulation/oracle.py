@@ -78,6 +78,7 @@ class Replay:
     torques: np.ndarray         # (2, K) disturbance torques [N m]
     series: Dict[str, np.ndarray]   # the run's log, one sample per control tick
     every: int                  # plant steps per control tick
+    rmse_raw: float = math.nan  # [rad] the run's own metric (``closed_loop.finish``)
 
 
 @dataclass
@@ -122,12 +123,6 @@ class Best:
         return experiments.recovery_time(self.series, since)
 
 
-def raw_errors(series: Dict[str, np.ndarray]) -> np.ndarray:
-    """Return the squared Euclidean raw-reference error [rad^2] of each sample of a log."""
-    return ((series['raw_pitch'] - series['pitch']) ** 2
-            + (series['raw_yaw'] - series['yaw']) ** 2)
-
-
 def disturbance(sc: Scenario) -> np.ndarray:
     """Return the pitch and yaw disturbance torques (2, K) [N m] of each plant step of ``sc``."""
     n_steps = int(round(sc.duration / sc.plant_dt))
@@ -139,13 +134,14 @@ def replay(sc: Scenario, kind: str) -> Replay:
     """Run ``sc`` with controller ``kind`` and re-integrate it from its applied voltages."""
     params = scenario_plant(sc)
     every = max(1, int(round(sc.control_period / sc.plant_dt)))
-    series = simulate(sc, kind).series
+    run = simulate(sc, kind)
+    series = run.series
     torques = disturbance(sc)
     n_steps = torques.shape[1]
     voltages = np.ascontiguousarray(np.vstack(
         [np.repeat(series[name], every)[:n_steps] for name in ('u_main', 'u_tail')]))
     states = integrate(np.zeros(N_STATES), voltages, torques, params, sc.plant_dt)
-    return Replay(kind, states, voltages, torques, series, every)
+    return Replay(kind, states, voltages, torques, series, every, run.metrics['rmse_raw'])
 
 
 class _Problem:
@@ -241,16 +237,17 @@ def best_inputs(sc: Scenario, window: Window, kind: str = 'afc', max_iterations:
             best_v, best_cost = found.x, float(found.fun)
     states = problem.trajectory(best_v)
     sq = problem.errors(states)
-    err_run = raw_errors(rep.series)
+    run_ticks = rep.series['t'].size
     at_ticks = states[:, problem.every::problem.every]
     series = {'t': problem.t, 'pitch': at_ticks[0], 'yaw': at_ticks[2],
               'raw_pitch': problem.raw[0], 'raw_yaw': problem.raw[1]}
     return Best(scenario=sc.name, controller=kind, window=window, ticks=problem.t.size,
-                run_ticks=err_run.size, sumsq=(float(sq[0].sum()), float(sq[1].sum())),
+                run_ticks=run_ticks, sumsq=(float(sq[0].sum()), float(sq[1].sum())),
                 controller_sumsq=(float(own[0].sum()), float(own[1].sum())),
                 shaping_sumsq=tuple(float(v) for v in
                                     ((problem.raw - problem.shaped) ** 2).sum(axis=1)),
-                run_sumsq=float(err_run.sum()), voltages=best_v.reshape(2, problem.segments),
+                run_sumsq=rep.rmse_raw ** 2 * run_ticks,
+                voltages=best_v.reshape(2, problem.segments),
                 series=series, starts=found_from, evaluations=problem.evaluations,
                 wall=time.perf_counter() - t0)
 
@@ -301,11 +298,6 @@ def report(best: Best, reference_rmse: Dict[str, float], since: Optional[float],
     return '\n'.join(lines)
 
 
-def run_rmse(rep: Replay) -> float:
-    """Return the RMSE [rad] of the Euclidean raw-reference error of a replayed run."""
-    return math.sqrt(float(np.mean(raw_errors(rep.series))))
-
-
 def _variant(job):
     """Pool job: the best input of one Monte Carlo variant, from the AFC's state."""
     sc, window, max_iterations = job
@@ -315,7 +307,7 @@ def _variant(job):
     back = (None if since is None
             else experiments.recovery_time(guesses['afc'].series, since))
     after = {k: pitch_after(rep, window.end, sc.u_limit) for k, rep in guesses.items()}
-    return best, {k: run_rmse(rep) for k, rep in guesses.items()}, back, after
+    return best, {k: rep.rmse_raw for k, rep in guesses.items()}, back, after
 
 
 def pitch_after(rep: Replay, t: float, u_limit: float) -> Tuple[float, float]:
@@ -407,7 +399,7 @@ def main(argv=None) -> int:
         return 0
     guesses = {k: replay(sc, k) for k in sc.controllers}
     best = best_inputs(sc, window, args.controller, args.max_iterations, guesses)
-    rmse = {kind: run_rmse(rep) for kind, rep in guesses.items()}
+    rmse = {kind: rep.rmse_raw for kind, rep in guesses.items()}
     print(report(best, rmse, experiments.overload_end(sc), args.goal_ratio, sc.u_limit))
     return 0
 
