@@ -59,7 +59,10 @@ def test_joint_states_carry_the_applied_voltages_as_effort(rig):
     driver, h = rig
     got = []
     h.probe.create_subscription(JointState, 'joint_states', got.append, messages.SUBSCRIPTION_QOS)
-    driver.set_parameters([Parameter('slew_rate', value=1e5)])
+    # One command, then spinning: a long watchdog, so a stall of a loaded machine (CI) cannot
+    # zero it before the joint state that carries it is seen.
+    driver.set_parameters([Parameter('slew_rate', value=1e5),
+                           Parameter('command_timeout', value=10.0)])
     driver._on_voltage_command(Float64MultiArray(data=[9.0, -0.5]))   # clamped to 2.5 V
     assert h.spin_until(lambda: got and tuple(got[-1].effort) == (2.5, -0.5))
     assert driver.core.target == (9.0, -0.5), 'the command as asked; effort as applied'
@@ -91,6 +94,7 @@ def test_malformed_commands_are_dropped_and_counted(rig):
 
 def test_malformed_command_on_the_topic_is_dropped(rig):
     driver, h = rig
+    driver.set_parameters([Parameter('command_timeout', value=10.0)])  # one command, no stream
     pub = h.probe.create_publisher(Float64MultiArray, 'voltage_command', 10)
     assert h.spin_until(lambda: pub.get_subscription_count() > 0)
     pub.publish(Float64MultiArray(data=[1.0, 2.0, 3.0]))
