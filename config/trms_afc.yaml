@@ -104,6 +104,8 @@
         eps_max: 2.5  # [0.001, 50]
         observer_bandwidth: 39.1  # [0.5, 500]
         e_max: 0.345  # [0.01, 10]
+        rotor_lead: 0.0  # [0, 5]
+        rotor_lead_filter: 0.1  # [0.005, 5]
       yaw:
         lam: 3.28  # [0.05, 20]
         gamma: 24.5  # [0, 1000]
@@ -118,6 +120,8 @@
         eps_max: 2.5  # [0.001, 50]
         observer_bandwidth: 32.3  # [0.5, 500]
         e_max: 0.944  # [0.01, 10]
+        rotor_lead: 0.0  # [0, 5]
+        rotor_lead_filter: 0.1  # [0.005, 5]
     pid:
       pitch:
         kp: 1.4  # [0, 500]

@@ -204,7 +204,7 @@ def test_reset_zeroes_states():
 
 @pytest.mark.parametrize('name', ('gamma', 'sigma', 'eta', 'sigma_eps', 'beta', 'lam', 'chi',
                                   'e_scale', 'de_scale', 'theta_max', 'eps_max',
-                                  'observer_bandwidth'))
+                                  'observer_bandwidth', 'rotor_lead', 'rotor_lead_filter'))
 def test_validate_rejects_negative_and_nan_gains(name):
     for bad in (-1.0, math.nan, math.inf):
         gains = replace(AfcAxisGains(), **{name: bad})
@@ -217,7 +217,8 @@ def test_validate_rejects_negative_and_nan_gains(name):
 def test_validate_zero_allowed_only_for_switchable_gains():
     for name in afc.NON_NEGATIVE:
         replace(AfcAxisGains(), **{name: 0.0}).validate()
-    for name in ('lam', 'chi', 'e_scale', 'de_scale', 'observer_bandwidth'):
+    for name in ('lam', 'chi', 'e_scale', 'de_scale', 'observer_bandwidth',
+                 'rotor_lead_filter'):
         with pytest.raises(ValueError, match=name):
             replace(AfcAxisGains(), **{name: 0.0}).validate()
 
@@ -347,3 +348,60 @@ def test_e_max_bounds_the_error_in_s_only_past_it():
     d = paper.step(0.0, (1.0, 0.0, 0.0), DT)
     assert c.s == pytest.approx(gains.lam ** 2 * 0.2 + (c.dde + 2 * gains.lam * c.de))
     assert d.s > c.s
+
+
+def _lead_response(lead, lead_filter, dts, u=1.0):
+    lagged = np.zeros(1)
+    return np.array([afc.rotor_lead_step(u, lagged, 0, lead, lead_filter, dt) for dt in dts])
+
+
+def test_rotor_lead_is_the_lead_lag_of_its_time_constants():
+    # Step response of (1 + T p)/(1 + Tf p): 1 + (T/Tf - 1) exp(-t/Tf).
+    lead, lead_filter, dt = 0.3, 0.1, 1e-4
+    y = _lead_response(lead, lead_filter, np.full(5000, dt))
+    t = dt * np.arange(5000)
+    exact = 1.0 + (lead / lead_filter - 1.0) * np.exp(-t / lead_filter)
+    assert y[0] == pytest.approx(lead / lead_filter)
+    np.testing.assert_allclose(y, exact, atol=2e-3)
+
+
+def test_rotor_lead_settles_on_its_input_whatever_the_tick_times():
+    rng = np.random.default_rng(3)
+    dts = rng.uniform(0.0, 0.02, 2000)
+    dts[::50] = 0.3                       # skipped ticks
+    y = _lead_response(0.3, 0.1, dts, u=1.7)
+    assert y[-1] == pytest.approx(1.7, abs=1e-9)
+
+
+def test_rotor_lead_keeps_its_state_on_a_non_finite_command():
+    lagged = np.array([0.8])
+    assert math.isnan(afc.rotor_lead_step(math.nan, lagged, 0, 0.3, 0.1, DT))
+    assert lagged[0] == 0.8
+
+
+def test_rotor_lead_off_is_the_paper_controller():
+    gains = AfcAxisGains(gamma=3.0, eta=0.5)
+    paper, off = AfcAxis(gains), AfcAxis(replace(gains, rotor_lead_filter=0.7))
+    for k in range(200):
+        ref = (0.3 * math.sin(k * 0.01), 0.0, 0.0)
+        a, b = paper.step(0.01 * k, ref, DT), off.step(0.01 * k, ref, DT)
+        assert a.u == b.u and b.u_lead == 0.0
+        assert a.u == pytest.approx(max(-2.5, min(2.5, a.u_a + a.u_r + a.u_p)), abs=1e-12)
+
+
+def test_rotor_lead_adds_its_term_and_switches_on_without_a_kick():
+    gains = AfcAxisGains(gamma=0.0, eta=0.0, beta=0.5)
+    axis = AfcAxis(gains)
+    for _ in range(2000):                 # 4 s at a constant error: u_p settles
+        before = axis.step(0.0, (0.2, 0.0, 0.0), DT)
+    axis.set_gains(replace(gains, rotor_lead=0.5, rotor_lead_filter=0.05))
+    after = axis.step(0.0, (0.2, 0.0, 0.0), DT)
+    # The lag followed u while the lead was off: the lead (10 x at high frequency) starts
+    # from steady state instead of jumping by 9 x u.
+    assert abs(after.u - before.u) < 1e-3 * abs(before.u)
+    step = axis.step(0.0, (0.25, 0.0, 0.0), DT)
+    sum_ = step.u_a + step.u_r + step.u_p
+    assert step.u_lead == pytest.approx(9.0 * (sum_ - after.u), rel=1e-3)
+    assert step.u == pytest.approx(sum_ + step.u_lead)
+    axis.reset()
+    assert axis.step(0.0, (0.0, 0.0, 0.0), DT).u == 0.0

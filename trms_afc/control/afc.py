@@ -23,6 +23,11 @@ its rate estimate likewise.
 Large errors (not in the paper): e enters s bounded by ``e_max``, so after an overload the
 beam is brought back at a bounded rate rather than by saturated bang-bang.
 
+Rotor lead (not in the paper): the command reaches the thrust through the rotor's first-order
+lag (6), T11/T10 = 1.2 s main, T21/T20 = 1.0 s tail, which (44) ignores. A lead-lag
+(1 + rotor_lead*p)/(1 + rotor_lead_filter*p) on u_a + u_r + u_p, before saturation, cancels
+part of it (``rotor_lead_step``); rotor_lead = 0 is the paper's controller.
+
 Anti-windup (not in the paper): when the command saturates and s asks for more in the same
 direction, the gradient terms gamma*s*xi and eta*s*tanh(s/chi) are frozen (leakage goes on);
 and Theta, eps_hat are projected onto |Theta| <= theta_max, 0 <= eps_hat <= eps_max.
@@ -70,7 +75,7 @@ def fuzzy_basis(e: float, de: float, e_scale: float, de_scale: float) -> np.ndar
 
 
 # Gains that may be switched off (0) to study the controller term by term.
-NON_NEGATIVE = ('gamma', 'sigma', 'eta', 'sigma_eps', 'beta')
+NON_NEGATIVE = ('gamma', 'sigma', 'eta', 'sigma_eps', 'beta', 'rotor_lead')
 
 
 @dataclass
@@ -94,6 +99,13 @@ class AfcAxisGains:
     e_max: float = ranged(10.0, 0.01, 10.0,
                           'bound on e in s (not in the paper): a large error asks for a '
                           'bounded approach rate [rad]')
+    rotor_lead: float = ranged(0.0, 0.0, 5.0,
+                               'lead time of the lead-lag on the command that offsets part of '
+                               'the rotor lag (not in the paper); 0 switches it off [s]')
+    rotor_lead_filter: float = ranged(0.1, 0.005, 5.0,
+                                      'time constant of the pole of that lead-lag: the '
+                                      'command is amplified at most rotor_lead / '
+                                      'rotor_lead_filter times [s]')
 
     def validate(self, axis: str = 'axis') -> None:
         """Raise ValueError naming the first non-positive or non-finite gain."""
@@ -115,16 +127,18 @@ class AxisTerms:
     u: float = 0.0
     eps_hat: float = 0.0
     theta_norm: float = 0.0
+    u_lead: float = 0.0
     saturated: bool = False
 
 
 AFC_GAIN_COLUMNS = ('lam', 'gamma', 'sigma', 'eta', 'sigma_eps', 'chi', 'beta', 'e_scale',
-                    'de_scale', 'theta_max', 'eps_max', 'observer_bandwidth', 'e_max')
+                    'de_scale', 'theta_max', 'eps_max', 'observer_bandwidth', 'e_max',
+                    'rotor_lead', 'rotor_lead_filter')
 (_LAM, _GAMMA, _SIGMA, _ETA, _SIGMA_EPS, _CHI, _BETA, _E_SCALE, _DE_SCALE, _THETA_MAX,
- _EPS_MAX, _OBSERVER, _E_MAX) = range(len(AFC_GAIN_COLUMNS))
+ _EPS_MAX, _OBSERVER, _E_MAX, _LEAD, _LEAD_FILTER) = range(len(AFC_GAIN_COLUMNS))
 TERM_NAMES = tuple(AxisTerms.__slots__)
 # Rows of an axis' buffer (``ControllerAxis``): Theta, eps_hat, the observer's values and
-# started flag, the gains, the terms, then the settings.
+# started flag, the gains, the terms, the settings, then the rotor lead's filter state.
 _P_THETA = 0
 _P_EPS = _P_THETA + _N_RULES
 _P_OBSERVED = _P_EPS + 1
@@ -135,7 +149,8 @@ _P_U_LIMIT = _P_TERMS + len(TERM_NAMES)
 _P_ADAPTING = _P_U_LIMIT + 1
 _P_MAX_STEP = _P_ADAPTING + 1
 _P_REJECTED = _P_MAX_STEP + 1
-PACK_ROWS = _P_REJECTED + 1
+_P_LEAD = _P_REJECTED + 1
+PACK_ROWS = _P_LEAD + 1
 _P_U = _P_TERMS + TERM_NAMES.index('u')
 
 
@@ -163,13 +178,34 @@ def _memberships(x, scale):
 
 
 @kernel
-def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u_limit,
-              adapting, max_step, terms, j):
+def rotor_lead_step(u, lagged, j, lead, lead_filter, dt):
     """
-    One AFC step (35)-(55) of lane ``j`` on screened inputs; ``terms`` (11, N) gets TERM_NAMES.
+    Return ``u`` [V] through the lead-lag (1 + lead*p)/(1 + lead_filter*p); advance its state.
+
+    Written as u*lead/lead_filter + (1 - lead/lead_filter)*x, with x = ``lagged[j]`` the
+    first-order lag of u by lead_filter [s] (backward Euler, exact in steady state for
+    any dt, so late or skipped ticks don't bias it). lead = 0 returns u unchanged; x
+    follows u even then, so that a lead switched on live starts without a kick. A
+    non-finite u leaves x as it was.
+    """
+    x = lagged[j]
+    if dt > 0.0 and math.isfinite(u):
+        lagged[j] = x + dt / (lead_filter + dt) * (u - x)
+    if lead == 0.0:
+        return u
+    ratio = lead / lead_filter
+    return ratio * u + (1.0 - ratio) * x
+
+
+@kernel
+def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u_limit,
+              adapting, max_step, terms, j, lagged):
+    """
+    One AFC step (35)-(55) of lane ``j`` on screened inputs; ``terms`` (12, N) gets TERM_NAMES.
 
     ``theta`` (25, N), ``eps_hat`` (N,), ``observed``/``started`` the lane's acceleration
-    observer (``observer.observe``), ``gains`` the (13, N) table of AFC_GAIN_COLUMNS.
+    observer (``observer.observe``), ``gains`` the (15, N) table of AFC_GAIN_COLUMNS,
+    ``lagged`` (N,) the rotor lead's state (``rotor_lead_step``).
     """
     lam = gains[_LAM, j]
     observe(observed, started, j, angle, dt, gains[_OBSERVER, j], max_step)
@@ -190,7 +226,8 @@ def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u
             u_a += theta[a * 5 + b, j] * (mu[a] * nu[b])
     u_r = eps_hat[j] * th
     u_p = gains[_BETA, j] * s
-    u_raw = u_a + u_r + u_p
+    u_sum = u_a + u_r + u_p
+    u_raw = rotor_lead_step(u_sum, lagged, j, gains[_LEAD, j], gains[_LEAD_FILTER, j], dt)
     u = saturate_one(u_raw, u_limit)
     saturated = u != u_raw
     # Conditional adaptation: no learning that pushes further into saturation.
@@ -229,7 +266,8 @@ def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u
     terms[7, j] = u
     terms[8, j] = eps_hat[j]
     terms[9, j] = norm
-    terms[10, j] = 1.0 if saturated else 0.0
+    terms[10, j] = u_raw - u_sum
+    terms[11, j] = 1.0 if saturated else 0.0
 
 
 @kernel
@@ -238,22 +276,24 @@ def afc_views(pack):
     Return an axis' buffer as ``_afc_lane`` takes it (``ControllerAxis``).
 
     (Theta, eps_hat, observer values, observer started, gains, u_limit, adapting, max_step,
-    terms): views into ``pack`` and its settings, made once per kernel call.
+    terms, rotor lead state): views into ``pack`` and its settings, made once per kernel
+    call.
     """
     return (pack[_P_THETA:_P_EPS], pack[_P_EPS], pack[_P_OBSERVED:_P_STARTED],
             pack[_P_STARTED], pack[_P_GAINS:_P_TERMS], pack[_P_U_LIMIT, 0],
-            pack[_P_ADAPTING, 0] != 0.0, pack[_P_MAX_STEP, 0], pack[_P_TERMS:_P_U_LIMIT])
+            pack[_P_ADAPTING, 0] != 0.0, pack[_P_MAX_STEP, 0], pack[_P_TERMS:_P_U_LIMIT],
+            pack[_P_LEAD])
 
 
 @kernel
 def afc_lanes(angle, r0, r1, r2, dt, pack):
     """Step every lane whose inputs are finite (``_afc_lane``); count the others in ``pack``."""
-    theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms = \
+    theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms, lagged = \
         afc_views(pack)
     for j in range(angle.shape[0]):
         if inputs_ok(angle[j], r0[j], r1[j], r2[j], dt):
             _afc_lane(angle[j], r0[j], r1[j], r2[j], dt, theta, eps_hat, observed, started,
-                      gains, u_limit, adapting, max_step, terms, j)
+                      gains, u_limit, adapting, max_step, terms, j, lagged)
         else:
             pack[_P_REJECTED, 0] += 1.0
 
@@ -266,10 +306,10 @@ def afc_one(angle, r0, r1, r2, dt, pack):
     A rejected sample is counted in ``pack`` and the last command held.
     """
     if inputs_ok(angle, r0, r1, r2, dt):
-        theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms = \
-            afc_views(pack)
+        theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms, \
+            lagged = afc_views(pack)
         _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u_limit,
-                  adapting, max_step, terms, 0)
+                  adapting, max_step, terms, 0, lagged)
     else:
         pack[_P_REJECTED, 0] += 1.0
     return pack[_P_U, 0]
@@ -307,6 +347,7 @@ class AfcAxis(ControllerAxis):
     def _bind_states(self) -> None:
         self._theta = self._pack[_P_THETA:_P_EPS]
         self._eps_hat = self._pack[_P_EPS]
+        self._lagged = self._pack[_P_LEAD]
 
     def _new_estimator(self) -> None:
         pack = self._pack
@@ -330,9 +371,10 @@ class AfcAxis(ControllerAxis):
         self._eps_hat[:] = value
 
     def reset(self) -> None:
-        """Zero the adaptive states Theta and eps_hat, as at t = 0; restart the observer."""
+        """Zero Theta, eps_hat and the rotor lead, as at t = 0; restart the observer."""
         self._theta[:] = 0.0
         self._eps_hat[:] = 0.0
+        self._lagged[:] = 0.0
         self.observer.reset()
 
     def estimator(self):

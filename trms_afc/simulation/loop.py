@@ -33,7 +33,8 @@ AFC, PID = 0, 1
 (LOG_T, LOG_REF_PITCH, LOG_REF_YAW, LOG_RAW_PITCH, LOG_RAW_YAW, LOG_PITCH, LOG_YAW,
  LOG_PITCH_MEAS, LOG_YAW_MEAS, LOG_U_MAIN, LOG_U_TAIL, LOG_W_PITCH, LOG_W_YAW, LOG_WIND_SPEED,
  LOG_S_PITCH, LOG_S_YAW) = range(16)
-AFC_S, AFC_U_A, AFC_U = 0, 4, 7   # rows of the AFC terms (afc.TERM_NAMES; u_a, u_r, u_p)
+# Rows of the AFC terms (afc.TERM_NAMES; u_a, u_r, u_p follow AFC_U_A).
+AFC_S, AFC_U_A, AFC_U, AFC_U_LEAD = 0, 4, 7, 10
 PID_U_P, PID_U = 2, 5             # rows of the PID terms (pid.TERM_NAMES; u_p, u_i, u_d)
 
 
@@ -48,13 +49,15 @@ def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, j):
     """
     rejected = 0
     if kind == AFC:
-        theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms = afc
+        theta, eps_hat, observed, started, gains, u_limit, adapting, max_step, terms, \
+            lagged = afc
         if inputs_ok(angle, r0, r1, r2, dt):
             _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains,
-                      u_limit, adapting, max_step, terms, j)
+                      u_limit, adapting, max_step, terms, j, lagged)
         else:
             rejected = 1
-        raw = terms[AFC_U_A, j] + terms[AFC_U_A + 1, j] + terms[AFC_U_A + 2, j]
+        raw = (terms[AFC_U_A, j] + terms[AFC_U_A + 1, j] + terms[AFC_U_A + 2, j]
+               + terms[AFC_U_LEAD, j])
         return terms[AFC_U, j], terms[AFC_S, j], rejected, math.isfinite(raw)
     integral, history, time_constants, gains, u_limit, adapting, terms = pid
     if inputs_ok(angle, r0, r1, r2, dt):

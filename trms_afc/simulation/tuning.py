@@ -54,7 +54,8 @@ SPACE = {
     'afc': {'lam': (0.5, 10.0), 'gamma': (0.1, 300.0), 'sigma': (1e-4, 0.1),
             'eta': (0.01, 50.0), 'sigma_eps': (1e-3, 0.5), 'chi': (0.02, 5.0),
             'beta': (0.02, 10.0), 'e_scale': (0.05, 2.0), 'de_scale': (0.1, 10.0),
-            'observer_bandwidth': (8.0, 100.0), 'e_max': (0.05, 3.0)},
+            'observer_bandwidth': (8.0, 100.0), 'e_max': (0.05, 3.0),
+            'rotor_lead': (0.01, 1.5), 'rotor_lead_filter': (0.02, 0.5)},
     'pid': {'kp': (0.1, 200.0), 'ki': (0.01, 200.0), 'kd': (0.05, 200.0),
             'derivative_cutoff_hz': (0.5, 50.0)},
 }
@@ -63,9 +64,11 @@ CHATTER_WEIGHT = 1e-4   # [rad per V/s]
 SATURATION_WEIGHT = 0.05
 DIVERGED_COST = 10.0
 DEFAULTS = {'afc': afc.default_gains, 'pid': pid.default_gains}
-# scipy's popsize is a multiple of the dimension: these give both controllers about the
-# same number of candidates per generation (AFC 22 gains x 5, PID 8 x 14).
+# scipy's popsize is a multiple of the dimension (AFC 26 gains x 5, PID 8 x 14 per
+# generation); with these generations (plus the first population) both controllers get
+# about the same budget: 2210 and 2240 evaluations.
 POPSIZE = {'afc': 5, 'pid': 14}
+GENERATIONS = {'afc': 16, 'pid': 19}
 OSCILLATION_BAND = (0.3, 3.0)   # [Hz]
 INIT_SPREAD = 0.5   # std of the first population around the start, in log units (x1.65)
 
@@ -366,7 +369,7 @@ def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
     return out
 
 
-def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0,
+def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: float = 25.0,
          workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
          with_gust: bool = False, base=None, min_damping: Optional[float] = None,
          damped_axes: str = 'both', damping_draws: int = 0) -> dict:
@@ -380,8 +383,10 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     ``base``: the gains to start from and to keep the untuned entries of (default: the
     shipped ones). ``min_damping`` (PID only): the least damping ratio its linearised loops
     of ``damped_axes`` ('both' or 'pitch') must have, on the plant and on ``damping_draws``
-    plants drawn around it (``damping_penalty``).
+    plants drawn around it (``damping_penalty``). ``generations``: default
+    ``GENERATIONS[kind]``.
     """
+    generations = generations or GENERATIONS[kind]
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
     if min_damping is not None and kind != 'pid':
@@ -393,8 +398,9 @@ def tune(kind: str, generations: int = 19, seed: int = 0, duration: float = 25.0
     names = keys(kind)
     box = [SPACE[kind][k.split('.', 1)[1]] for k in names]
     bounds = [(math.log(lo), math.log(hi)) for lo, hi in box]
-    start = [min(max(math.log(gains_to_vector(kind, base)[k]), lo), hi)
-             for k, (lo, hi) in zip(names, bounds)]
+    # Clipped into the box before the logarithm: a start gain may be 0 (a term off).
+    start = [math.log(min(max(gains_to_vector(kind, base)[k], lo), hi))
+             for k, (lo, hi) in zip(names, box)]
     scenarios = on_plant(tuning_scenarios(duration, with_gust), plant)
     history = []
     per_generation = POPSIZE[kind] * len(names)
@@ -450,9 +456,9 @@ def main(argv=None) -> int:
     """Console entry point ``trms_tune``."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n')[1])
     parser.add_argument('--controller', choices=['afc', 'pid', 'both'], default='both')
-    parser.add_argument('--generations', type=int, default=19,
-                        help='differential-evolution generations (default 19: about 2200 '
-                             'evaluations per controller)')
+    parser.add_argument('--generations', type=int, default=None,
+                        help='differential-evolution generations (default AFC 16, PID 19: '
+                             'about 2200 evaluations per controller)')
     parser.add_argument('--duration', type=float, default=25.0,
                         help='seconds per training scenario')
     parser.add_argument('--seed', type=int, default=0)
@@ -489,7 +495,7 @@ def main(argv=None) -> int:
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
     args = parser.parse_args(argv)
-    if args.generations < 1 or args.duration <= 0.0:
+    if (args.generations is not None and args.generations < 1) or args.duration <= 0.0:
         parser.error('--generations must be >= 1 and --duration > 0')
     if args.plant:
         try:
