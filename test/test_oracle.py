@@ -33,7 +33,7 @@ def test_gradient_is_that_of_the_cost(step_runs):
     sc, runs = step_runs
     problem = oracle._Problem(sc, runs['afc'], oracle.Window(1.0, 1.6, 0.2))
     v = problem.guess(runs['afc'].voltages)
-    assert np.any(v == sc.u_limit)        # the main motor is at its limit here
+    v[0] = sc.u_limit                     # a main voltage at its limit, the delicate case
     cost, grad = problem.cost_and_gradient(v)
     h = 1e-4
     for i in range(v.size):

@@ -394,15 +394,18 @@ def default_gains() -> AfcGains:
     """
     Return the shipped, tuned gains (3 significant digits).
 
-    Round 4 of docs/tuning.md: of its searches, the one with the AFC's best held-out score.
+    Round 10 of docs/tuning.md: the round 4 gains with the rotor lead, searched again; of
+    its three seeds, the one with the AFC's best held-out score.
     """
     return AfcGains(
-        pitch=AfcAxisGains(lam=2.93, gamma=6.6, sigma=0.0114, eta=0.472, sigma_eps=0.0493,
-                           chi=2.93, beta=1.63, e_scale=0.486, de_scale=1.88,
-                           observer_bandwidth=39.1, e_max=0.345),
-        yaw=AfcAxisGains(lam=3.28, gamma=24.5, sigma=0.00526, eta=40.8, sigma_eps=0.267,
-                         chi=2.48, beta=0.138, e_scale=0.739, de_scale=4.01,
-                         observer_bandwidth=32.3, e_max=0.944))
+        pitch=AfcAxisGains(lam=3.45, gamma=8.53, sigma=0.00523, eta=0.224, sigma_eps=0.012,
+                           chi=2.78, beta=0.831, e_scale=0.387, de_scale=2.7,
+                           observer_bandwidth=20.6, e_max=0.464, rotor_lead=0.325,
+                           rotor_lead_filter=0.0475),
+        yaw=AfcAxisGains(lam=2.86, gamma=24.4, sigma=0.00449, eta=0.153, sigma_eps=0.146,
+                         chi=0.742, beta=0.123, e_scale=0.0806, de_scale=2.83,
+                         observer_bandwidth=36.1, e_max=2.43, rotor_lead=0.38,
+                         rotor_lead_filter=0.141))
 
 
 class AfcTwoAxisController(TwoAxisController):
