@@ -1,6 +1,7 @@
 """Check reading trms_tune records back: partial records, and what is wrong with a bad one."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -13,14 +14,6 @@ def test_a_partial_record_gives_its_gains_as_floats(tmp_path):
     assert read_record(path) == {'pid': {'pitch': {'kp': 3.0}}}
 
 
-def test_an_afc_record_without_the_rotor_lead_flies_without_it(tmp_path):
-    old, new = tmp_path / 'round4.json', tmp_path / 'round10.json'
-    old.write_text(json.dumps({'afc': {'gains': {'pitch': {'lam': 2.9}}}}))
-    new.write_text(json.dumps({'afc': {'gains': {'yaw': {'lam': 2.9, 'rotor_lead': 0.4}}}}))
-    assert read_record(old) == {'afc': {'pitch': {'lam': 2.9, 'rotor_lead': 0.0}}}
-    assert read_record(new) == {'afc': {'yaw': {'lam': 2.9, 'rotor_lead': 0.4}}}
-
-
 @pytest.mark.parametrize('text', ['[1, 2]', '{"pid": {}}', '{"pid": {"gains": 3}}',
                                   '{"pid": {"gains": {"pitch": {"kp": "x"}}}}', 'not json'])
 def test_what_is_not_a_record_is_named(tmp_path, text):
@@ -31,3 +24,17 @@ def test_what_is_not_a_record_is_named(tmp_path, text):
     assert str(path) in str(err.value)
     with pytest.raises(ValueError, match='not a trms_tune record'):
         read_record(tmp_path / 'missing.json')
+
+
+def test_every_afc_record_in_docs_says_whether_it_has_a_rotor_lead():
+    # A gain a record lacks is the shipped one: a record made before the rotor lead
+    # existed must say rotor_lead 0, or it would fly with the shipped lead.
+    docs = Path(__file__).resolve().parent.parent / 'docs'
+    records = sorted(docs.glob('*.json'))
+    checked = 0
+    for path in records:
+        afc = read_record(path).get('afc', {})
+        for axis, gains in afc.items():
+            assert 'rotor_lead' in gains, f'{path.name}: afc.{axis}'
+            checked += 1
+    assert checked >= 20

@@ -9,23 +9,16 @@ from pathlib import Path
 from typing import Dict
 
 
-# Gains added after records began, with the value an axis of a record without them flies:
-# the records up to round 9 predate the AFC's rotor lead (docs/tuning.md, round 10).
-ABSENT_MEANS = {'afc': {'rotor_lead': 0.0}}
-
-
 def read_record(path) -> Dict[str, Dict[str, Dict[str, float]]]:
     """
     Return the gains of a ``trms_tune`` record: {controller: {axis: {gain: value}}}.
 
-    A record may hold one controller or both, and some gains only: the others are the
-    shipped ones, except those of ``ABSENT_MEANS``. ValueError naming the file and what is
-    wrong if it is not such a record.
+    A record may hold one controller or both, and some gains only. ValueError naming the
+    file and what is wrong if it is not such a record.
     """
     try:
         record = json.loads(Path(path).read_text())
-        return {kind: {axis: {**ABSENT_MEANS.get(kind, {}),
-                              **{name: float(value) for name, value in gains.items()}}
+        return {kind: {axis: {name: float(value) for name, value in gains.items()}
                        for axis, gains in entry['gains'].items()}
                 for kind, entry in record.items()}
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
