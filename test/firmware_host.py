@@ -170,11 +170,15 @@ class HostFirmware:
         return Reading(float(pitch), float(pitch_rate), float(yaw), float(yaw_rate),
                        time.monotonic(), 0)
 
-    def zeroed_at(self) -> Optional[float]:
-        """Return when the outputs last went from nonzero to 0 V (monotonic), or None."""
+    def output_history(self) -> list:
+        """Return the (time, (u_main, u_tail)) changes so far, a copy taken under the lock."""
         self._ask('sync')
         with self._lock:
-            return last_zeroing(list(self.history))
+            return list(self.history)
+
+    def zeroed_at(self) -> Optional[float]:
+        """Return when the outputs last went from nonzero to 0 V (monotonic), or None."""
+        return last_zeroing(self.output_history())
 
     # -- internals ----------------------------------------------------------------------
 

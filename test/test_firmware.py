@@ -342,7 +342,8 @@ def test_the_sanitized_host_firmware_survives_a_fuzzed_stream(tmp_path, lib, hel
     with HostFirmware(str(tmp_path / 'tty')) as em:
         written = fuzz_host(em, random.Random(7 + hellos), frames, hellos)
         status = em.status()
-        outputs = [u for _, u in em.history]
+        # A copy under the host's lock: its reader thread appends while the test reads.
+        outputs = [u for _, u in em.output_history()]
         assert written > 10 * frames
         assert all(abs(v) <= 2.5 for u in outputs for v in u)
         if not hellos:
