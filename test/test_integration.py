@@ -11,7 +11,9 @@ Bounds, on the sensed angle minus the published reference from 8 s to the end. M
 the default gains of 2026-12-12 (round 1: 5 runs, 2 of them with a CPU hog on one of the 2
 cores; round 3, commit 923291b: 8 runs): max |e| pitch 0.059-0.070 rad, yaw 0.018-0.025 rad;
 RMS 0.029-0.034 and 0.0076-0.0101 rad; mean |w_pitch| 0.146 N m at a mean wind of 4.2 m/s.
-The limits leave at least 1.8x margin.
+With the AFC of round 10 (docs/tuning.md), which trades yaw on a sine for pitch, 5 runs
+(one of them in CI): max |e| pitch 0.047-0.054 rad, yaw 0.028-0.050 rad; RMS 0.0171-0.0182
+and 0.0128-0.0224 rad. The limits leave at least 1.8x margin over both.
 """
 
 import time
@@ -40,8 +42,8 @@ REFERENCE_ARGS = ['--pitch-kind', 'step', '--pitch-amplitude', '0.2', '--pitch-s
 SETTLE = 8.0         # [s] after the reference restart
 INJECT_AT = 9.0      # [s] bad parameter and malformed commands
 RUN = 16.0           # [s]
-MAX_ERROR = {'pitch': 0.13, 'yaw': 0.045}    # [rad]
-RMS_ERROR = {'pitch': 0.06, 'yaw': 0.018}    # [rad]
+MAX_ERROR = {'pitch': 0.13, 'yaw': 0.09}    # [rad]
+RMS_ERROR = {'pitch': 0.06, 'yaw': 0.04}    # [rad]
 MIN_PITCH_TORQUE = 0.05                      # [N m] mean |w_pitch| with the fan on (~0.12)
 
 
