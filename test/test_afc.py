@@ -235,9 +235,11 @@ def test_set_gains_validates_and_restarts_observer():
 
 
 @pytest.mark.parametrize('u_limit', (2.5, 1.0))
-def test_output_never_exceeds_limit(u_limit):
+@pytest.mark.parametrize('rotor_lead', (0.0, 2.0))
+def test_output_never_exceeds_limit(u_limit, rotor_lead):
     rng = np.random.default_rng(7)
-    axis = AfcAxis(AfcAxisGains(gamma=500.0, eta=50.0, beta=20.0), u_limit=u_limit)
+    axis = AfcAxis(AfcAxisGains(gamma=500.0, eta=50.0, beta=20.0, rotor_lead=rotor_lead,
+                                rotor_lead_filter=0.01), u_limit=u_limit)
     for _ in range(300):
         angle = float(rng.uniform(-1e3, 1e3))
         ref = tuple(float(v) for v in rng.uniform(-1e3, 1e3, 3))
@@ -248,12 +250,13 @@ def test_output_never_exceeds_limit(u_limit):
 
 
 def test_nan_angle_does_not_corrupt_adaptive_states():
-    axis = AfcAxis()
+    axis = AfcAxis(AfcAxisGains(rotor_lead=0.3))
     for _ in range(10):
         axis.step(0.0, (0.1, 0.0, 0.0), DT)
     axis.step(math.nan, (0.1, 0.0, 0.0), DT)
     assert np.all(np.isfinite(axis.theta))
     assert math.isfinite(axis.eps_hat)
+    assert math.isfinite(axis.step(0.0, (0.1, 0.0, 0.0), DT).u_lead)
     assert axis.observer.state is None or all(math.isfinite(v) for v in axis.observer.state)
 
 
