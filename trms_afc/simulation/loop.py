@@ -20,9 +20,11 @@ import math
 from trms_afc.base.jit import kernel
 from trms_afc.control.afc import _afc_lane
 from trms_afc.control.afc import afc_views
+from trms_afc.control.afc import TERM_NAMES as AFC_TERMS
 from trms_afc.control.axis import inputs_ok
 from trms_afc.control.pid import _pid_lane
 from trms_afc.control.pid import pid_views
+from trms_afc.control.pid import TERM_NAMES as PID_TERMS
 from trms_afc.physics.plant import rk4_lane_step
 from trms_afc.physics.plant import saturate_one
 from trms_afc.physics.sensing import encoder_angle
@@ -33,9 +35,10 @@ AFC, PID = 0, 1
 (LOG_T, LOG_REF_PITCH, LOG_REF_YAW, LOG_RAW_PITCH, LOG_RAW_YAW, LOG_PITCH, LOG_YAW,
  LOG_PITCH_MEAS, LOG_YAW_MEAS, LOG_U_MAIN, LOG_U_TAIL, LOG_W_PITCH, LOG_W_YAW, LOG_WIND_SPEED,
  LOG_S_PITCH, LOG_S_YAW) = range(16)
-# Rows of the AFC terms (afc.TERM_NAMES; u_a, u_r, u_p follow AFC_U_A).
-AFC_S, AFC_U_A, AFC_U, AFC_U_LEAD = 0, 4, 7, 10
-PID_U_P, PID_U = 2, 5             # rows of the PID terms (pid.TERM_NAMES; u_p, u_i, u_d)
+# Rows of the controllers' terms tables, by name so that they follow the terms' order.
+AFC_S, AFC_U_A, AFC_U_R, AFC_U_P, AFC_U_LEAD, AFC_U = (
+    AFC_TERMS.index(name) for name in ('s', 'u_a', 'u_r', 'u_p', 'u_lead', 'u'))
+PID_U_P, PID_U_I, PID_U_D, PID_U = (PID_TERMS.index(name) for name in ('u_p', 'u_i', 'u_d', 'u'))
 
 
 @kernel
@@ -56,7 +59,7 @@ def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, j):
                       u_limit, adapting, max_step, terms, j, lagged)
         else:
             rejected = 1
-        raw = (terms[AFC_U_A, j] + terms[AFC_U_A + 1, j] + terms[AFC_U_A + 2, j]
+        raw = (terms[AFC_U_A, j] + terms[AFC_U_R, j] + terms[AFC_U_P, j]
                + terms[AFC_U_LEAD, j])
         return terms[AFC_U, j], terms[AFC_S, j], rejected, math.isfinite(raw)
     integral, history, time_constants, gains, u_limit, adapting, terms = pid
@@ -65,7 +68,7 @@ def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, j):
                   adapting, terms, j)
     else:
         rejected = 1
-    raw = terms[PID_U_P, j] + terms[PID_U_P + 1, j] + terms[PID_U_P + 2, j]
+    raw = terms[PID_U_P, j] + terms[PID_U_I, j] + terms[PID_U_D, j]
     return terms[PID_U, j], math.nan, rejected, math.isfinite(raw)
 
 

@@ -386,7 +386,8 @@ def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: 
     plants drawn around it (``damping_penalty``). ``generations``: default
     ``GENERATIONS[kind]``.
     """
-    generations = generations or GENERATIONS[kind]
+    if generations is None:
+        generations = GENERATIONS[kind]
     if start_from not in STARTS:
         raise ValueError(f'start_from must be one of {STARTS}, got {start_from!r}')
     if min_damping is not None and kind != 'pid':
