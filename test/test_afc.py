@@ -134,16 +134,16 @@ def test_theta_projection_bound():
         assert float(np.linalg.norm(axis.theta)) <= 5.0 * (1.0 + 1e-12)
 
 
-def test_conditional_adaptation_freezes_gradient_when_winding():
+def test_conditional_adaptation_freezes_gradient_when_the_adaptive_part_winds():
     gains = AfcAxisGains(lam=2.0, beta=1.0, sigma=0.5, sigma_eps=0.4)
     axis = AfcAxis(gains, u_limit=2.5)
-    theta0 = np.full(25, 0.1)
+    theta0 = np.full(25, 3.0)              # u_a = 3.0: the adaptive part alone past 2.5 V
     axis.theta[:] = theta0
     axis.eps_hat = 0.3
-    ref = (1.0, 0.0, 0.0)                  # s = lambda^2 = 4 > 0, u_raw > 2.5
+    ref = (1.0, 0.0, 0.0)                  # s = lambda^2 = 4 > 0 asks for more
     terms = axis.step(0.0, ref, DT)
     assert terms.s > 0.0
-    assert terms.saturated
+    assert terms.u_a + terms.u_r >= 2.5
     assert terms.u == 2.5
     np.testing.assert_allclose(axis.theta, theta0 * (1.0 - DT * gains.sigma))
     assert axis.eps_hat == pytest.approx(0.3 * (1.0 - DT * gains.sigma_eps))
@@ -153,6 +153,27 @@ def test_conditional_adaptation_freezes_gradient_when_winding():
     terms = axis.step(0.0, (-1.0, 0.0, 0.0), DT)
     assert terms.u == -2.5
     np.testing.assert_allclose(axis.theta, -theta0 * (1.0 - DT * gains.sigma))
+
+
+def test_adaptation_goes_on_while_only_u_p_saturates_the_command():
+    gains = AfcAxisGains(lam=2.0, beta=1.0, sigma=0.5, sigma_eps=0.4)
+    axis = AfcAxis(gains, u_limit=2.5)
+    theta0 = np.full(25, 0.1)              # u_a = 0.1, u_r <= 0.3: well inside 2.5 V
+    axis.theta[:] = theta0
+    axis.eps_hat = 0.3
+    angle = 0.0
+    ref = (1.0, 0.0, 0.0)                  # u_p = beta * s = 4 V saturates the command
+    s = _s(gains, angle, ref)
+    xi = fuzzy_basis(ref[0] - angle, ref[1], gains.e_scale, gains.de_scale)
+    terms = axis.step(angle, ref, DT)
+    assert terms.saturated
+    assert terms.u == 2.5
+    assert abs(terms.u_a + terms.u_r) < 2.5
+    expected = theta0 + DT * (gains.gamma * s * xi - gains.sigma * theta0)
+    np.testing.assert_allclose(axis.theta, expected, rtol=1e-12)
+    eps = 0.3 + DT * (gains.eta * s * math.tanh(s / gains.chi) - gains.sigma_eps * 0.3)
+    assert axis.eps_hat == pytest.approx(min(eps, gains.eps_max), rel=1e-12)
+    assert axis.eps_hat > 0.3
 
 
 def test_adaptation_continues_when_s_pulls_out_of_saturation():

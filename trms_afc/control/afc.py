@@ -28,9 +28,12 @@ lag (6), T11/T10 = 1.2 s main, T21/T20 = 1.0 s tail, which (44) ignores. A lead-
 (1 + rotor_lead*p)/(1 + rotor_lead_filter*p) on u_a + u_r + u_p, before saturation, cancels
 part of it (``rotor_lead_step``); rotor_lead = 0 is the paper's controller.
 
-Anti-windup (not in the paper): when the command saturates and s asks for more in the same
-direction, the gradient terms gamma*s*xi and eta*s*tanh(s/chi) are frozen (leakage goes on);
-and Theta, eps_hat are projected onto |Theta| <= theta_max, 0 <= eps_hat <= eps_max.
+Anti-windup (not in the paper): when the adaptive part u_a + u_r alone is at the voltage
+limit and s asks for more in the same direction, the gradient terms gamma*s*xi and
+eta*s*tanh(s/chi) are frozen (leakage goes on); and Theta, eps_hat are projected onto
+|Theta| <= theta_max, 0 <= eps_hat <= eps_max. A command saturated by u_p or the rotor
+lead alone does not stop the learning: freezing then left the adaptive part short of the
+thrust a sustained wind needs (docs/tuning.md, "Anti-windup").
 """
 
 from dataclasses import dataclass
@@ -230,8 +233,10 @@ def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u
     u_raw = rotor_lead_step(u_sum, lagged, j, gains[_LEAD, j], gains[_LEAD_FILTER, j], dt)
     u = saturate_one(u_raw, u_limit)
     saturated = u != u_raw
-    # Conditional adaptation: no learning that pushes further into saturation.
-    winding = saturated and s * (u_raw - u) > 0.0
+    # Conditional adaptation: no learning that pushes the adaptive part past the limit it
+    # has reached by itself; the transients of u_p and the lead do not stop it.
+    adaptive = u_a + u_r
+    winding = abs(adaptive) >= u_limit and s * adaptive > 0.0
     if dt > 0.0 and adapting:
         grow = 0.0 if winding else 1.0
         # Forward Euler of (48): theta + dt*(gamma*s*xi - sigma*theta).
