@@ -106,6 +106,7 @@
         e_max: 0.464  # [0.01, 10]
         rotor_lead: 0.325  # [0, 5]
         rotor_lead_filter: 0.0475  # [0.005, 5]
+        windup_share: 1.0  # [0, 1]
       yaw:
         lam: 2.86  # [0.05, 20]
         gamma: 24.4  # [0, 1000]
@@ -122,6 +123,7 @@
         e_max: 2.43  # [0.01, 10]
         rotor_lead: 0.38  # [0, 5]
         rotor_lead_filter: 0.141  # [0.005, 5]
+        windup_share: 1.0  # [0, 1]
     pid:
       pitch:
         kp: 1.4  # [0, 500]

@@ -134,8 +134,9 @@ def test_theta_projection_bound():
         assert float(np.linalg.norm(axis.theta)) <= 5.0 * (1.0 + 1e-12)
 
 
-def test_conditional_adaptation_freezes_gradient_when_the_adaptive_part_winds():
-    gains = AfcAxisGains(lam=2.0, beta=1.0, sigma=0.5, sigma_eps=0.4)
+@pytest.mark.parametrize('share', (0.0, 0.5, 1.0))
+def test_conditional_adaptation_freezes_gradient_when_the_adaptive_part_winds(share):
+    gains = AfcAxisGains(lam=2.0, beta=1.0, sigma=0.5, sigma_eps=0.4, windup_share=share)
     axis = AfcAxis(gains, u_limit=2.5)
     theta0 = np.full(25, 3.0)              # u_a = 3.0: the adaptive part alone past 2.5 V
     axis.theta[:] = theta0
@@ -143,7 +144,7 @@ def test_conditional_adaptation_freezes_gradient_when_the_adaptive_part_winds():
     ref = (1.0, 0.0, 0.0)                  # s = lambda^2 = 4 > 0 asks for more
     terms = axis.step(0.0, ref, DT)
     assert terms.s > 0.0
-    assert terms.u_a + terms.u_r >= 2.5
+    assert terms.u_a + terms.u_r > 2.5
     assert terms.u == 2.5
     np.testing.assert_allclose(axis.theta, theta0 * (1.0 - DT * gains.sigma))
     assert axis.eps_hat == pytest.approx(0.3 * (1.0 - DT * gains.sigma_eps))
@@ -155,25 +156,27 @@ def test_conditional_adaptation_freezes_gradient_when_the_adaptive_part_winds():
     np.testing.assert_allclose(axis.theta, -theta0 * (1.0 - DT * gains.sigma))
 
 
-def test_adaptation_goes_on_while_only_u_p_saturates_the_command():
-    gains = AfcAxisGains(lam=2.0, beta=1.0, sigma=0.5, sigma_eps=0.4)
+@pytest.mark.parametrize('share, learns', ((1.0, False), (0.6, False), (0.4, True), (0.0, True)))
+def test_a_command_saturated_by_u_p_stops_the_adaptation_by_its_share(share, learns):
+    gains = AfcAxisGains(lam=2.0, beta=1.0, sigma=0.5, sigma_eps=0.4, windup_share=share)
     axis = AfcAxis(gains, u_limit=2.5)
     theta0 = np.full(25, 0.1)              # u_a = 0.1, u_r <= 0.3: well inside 2.5 V
     axis.theta[:] = theta0
     axis.eps_hat = 0.3
     angle = 0.0
-    ref = (1.0, 0.0, 0.0)                  # u_p = beta * s = 4 V saturates the command
+    ref = (1.0, 0.0, 0.0)     # u_p = beta * s = 4 V: u_raw = 4.4 V, u_a + u_r = 0.4 V
     s = _s(gains, angle, ref)
     xi = fuzzy_basis(ref[0] - angle, ref[1], gains.e_scale, gains.de_scale)
     terms = axis.step(angle, ref, DT)
     assert terms.saturated
     assert terms.u == 2.5
     assert abs(terms.u_a + terms.u_r) < 2.5
-    expected = theta0 + DT * (gains.gamma * s * xi - gains.sigma * theta0)
+    grow = 1.0 if learns else 0.0
+    expected = theta0 + DT * (grow * gains.gamma * s * xi - gains.sigma * theta0)
     np.testing.assert_allclose(axis.theta, expected, rtol=1e-12)
-    eps = 0.3 + DT * (gains.eta * s * math.tanh(s / gains.chi) - gains.sigma_eps * 0.3)
+    eps = 0.3 + DT * (grow * gains.eta * s * math.tanh(s / gains.chi)
+                      - gains.sigma_eps * 0.3)
     assert axis.eps_hat == pytest.approx(min(eps, gains.eps_max), rel=1e-12)
-    assert axis.eps_hat > 0.3
 
 
 def test_adaptation_continues_when_s_pulls_out_of_saturation():
@@ -225,7 +228,8 @@ def test_reset_zeroes_states():
 
 @pytest.mark.parametrize('name', ('gamma', 'sigma', 'eta', 'sigma_eps', 'beta', 'lam', 'chi',
                                   'e_scale', 'de_scale', 'theta_max', 'eps_max',
-                                  'observer_bandwidth', 'rotor_lead', 'rotor_lead_filter'))
+                                  'observer_bandwidth', 'rotor_lead', 'rotor_lead_filter',
+                                  'windup_share'))
 def test_validate_rejects_negative_and_nan_gains(name):
     for bad in (-1.0, math.nan, math.inf):
         gains = replace(AfcAxisGains(), **{name: bad})
@@ -233,6 +237,11 @@ def test_validate_rejects_negative_and_nan_gains(name):
             gains.validate('pitch')
         with pytest.raises(ValueError, match=name):
             AfcAxis(gains)
+
+
+def test_validate_rejects_a_windup_share_above_the_whole_command():
+    with pytest.raises(ValueError, match='pitch.windup_share = 1.5 is above its maximum 1.0'):
+        AfcAxisGains(windup_share=1.5).validate('pitch')
 
 
 def test_validate_zero_allowed_only_for_switchable_gains():

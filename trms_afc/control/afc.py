@@ -28,12 +28,12 @@ lag (6), T11/T10 = 1.2 s main, T21/T20 = 1.0 s tail, which (44) ignores. A lead-
 (1 + rotor_lead*p)/(1 + rotor_lead_filter*p) on u_a + u_r + u_p, before saturation, cancels
 part of it (``rotor_lead_step``); rotor_lead = 0 is the paper's controller.
 
-Anti-windup (not in the paper): when the adaptive part u_a + u_r alone is at the voltage
-limit and s asks for more in the same direction, the gradient terms gamma*s*xi and
-eta*s*tanh(s/chi) are frozen (leakage goes on); and Theta, eps_hat are projected onto
-|Theta| <= theta_max, 0 <= eps_hat <= eps_max. A command saturated by u_p or the rotor
-lead alone does not stop the learning: freezing then left the adaptive part short of the
-thrust a sustained wind needs (docs/tuning.md, "Anti-windup").
+Anti-windup (not in the paper): when the command saturates and s asks for more in the same
+direction, the gradient terms gamma*s*xi and eta*s*tanh(s/chi) are frozen (leakage goes on);
+and Theta, eps_hat are projected onto |Theta| <= theta_max, 0 <= eps_hat <= eps_max.
+``windup_share`` < 1 judges the saturation on u_a + u_r plus that share of the rest of the
+command only, so that u_p and the rotor lead's transients stop the learning less often
+(docs/tuning.md, "Anti-windup").
 """
 
 from dataclasses import dataclass
@@ -78,7 +78,7 @@ def fuzzy_basis(e: float, de: float, e_scale: float, de_scale: float) -> np.ndar
 
 
 # Gains that may be switched off (0) to study the controller term by term.
-NON_NEGATIVE = ('gamma', 'sigma', 'eta', 'sigma_eps', 'beta', 'rotor_lead')
+NON_NEGATIVE = ('gamma', 'sigma', 'eta', 'sigma_eps', 'beta', 'rotor_lead', 'windup_share')
 
 
 @dataclass
@@ -109,6 +109,11 @@ class AfcAxisGains:
                                       'time constant of the pole of that lead-lag: the '
                                       'command is amplified at most rotor_lead / '
                                       'rotor_lead_filter times [s]')
+    windup_share: float = ranged(1.0, 0.0, 1.0,
+                                 'anti-windup: the adaptation stops while u_a + u_r + '
+                                 'windup_share * (the rest of the command) is past the '
+                                 'voltage limit in the direction s asks; 1: the whole '
+                                 'command, 0: the adaptive part alone')
 
     def validate(self, axis: str = 'axis') -> None:
         """Raise ValueError naming the first non-positive or non-finite gain."""
@@ -136,9 +141,10 @@ class AxisTerms:
 
 AFC_GAIN_COLUMNS = ('lam', 'gamma', 'sigma', 'eta', 'sigma_eps', 'chi', 'beta', 'e_scale',
                     'de_scale', 'theta_max', 'eps_max', 'observer_bandwidth', 'e_max',
-                    'rotor_lead', 'rotor_lead_filter')
+                    'rotor_lead', 'rotor_lead_filter', 'windup_share')
 (_LAM, _GAMMA, _SIGMA, _ETA, _SIGMA_EPS, _CHI, _BETA, _E_SCALE, _DE_SCALE, _THETA_MAX,
- _EPS_MAX, _OBSERVER, _E_MAX, _LEAD, _LEAD_FILTER) = range(len(AFC_GAIN_COLUMNS))
+ _EPS_MAX, _OBSERVER, _E_MAX, _LEAD, _LEAD_FILTER,
+ _WINDUP_SHARE) = range(len(AFC_GAIN_COLUMNS))
 TERM_NAMES = tuple(AxisTerms.__slots__)
 # Rows of an axis' buffer (``ControllerAxis``): Theta, eps_hat, the observer's values and
 # started flag, the gains, the terms, the settings, then the rotor lead's filter state.
@@ -233,10 +239,12 @@ def _afc_lane(angle, r0, r1, r2, dt, theta, eps_hat, observed, started, gains, u
     u_raw = rotor_lead_step(u_sum, lagged, j, gains[_LEAD, j], gains[_LEAD_FILTER, j], dt)
     u = saturate_one(u_raw, u_limit)
     saturated = u != u_raw
-    # Conditional adaptation: no learning that pushes the adaptive part past the limit it
-    # has reached by itself; the transients of u_p and the lead do not stop it.
-    adaptive = u_a + u_r
-    winding = abs(adaptive) >= u_limit and s * adaptive > 0.0
+    # Conditional adaptation: no learning that pushes further past the limit, judged on the
+    # adaptive part plus a share of the rest (u_p and the lead's transients); share 1 is
+    # the saturated command itself.
+    share = gains[_WINDUP_SHARE, j]
+    windup = share * u_raw + (1.0 - share) * (u_a + u_r)
+    winding = abs(windup) > u_limit and s * windup > 0.0
     if dt > 0.0 and adapting:
         grow = 0.0 if winding else 1.0
         # Forward Euler of (48): theta + dt*(gamma*s*xi - sigma*theta).

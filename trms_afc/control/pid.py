@@ -4,8 +4,8 @@ PID baseline per axis, with a filtered derivative and conditional-integration an
 It sees exactly what the AFC sees: the quantised angle and the prefiltered reference with its
 rate. The derivative is r' minus a low-passed backward difference of the measured angle (so a
 reference step gives no derivative kick), the integral stops growing while the output is
-saturated in the direction the error asks for. (The AFC's rule, to stop only when the
-integral term alone is at the limit, makes this PID worse: docs/tuning.md, "Anti-windup".)
+saturated in the direction the error asks for (the AFC's rule at its default
+``windup_share`` = 1).
 Built with ``lanes=N`` an axis steps N independent copies on (N,) arrays (``trms_afc.lanes``).
 """
 
