@@ -219,9 +219,14 @@ def test_a_batch_with_one_gain_set_per_lane_equals_single_runs(kind):
     base = {'afc': afc.default_gains, 'pid': pid.default_gains}[kind]()
     factors = np.array([0.7, 1.0, 1.4])
     axes = {}
+
+    def scaled(name, value, factor):
+        # A share cannot exceed the whole command: lane 0 gets 0.7 of it, the others all.
+        return np.minimum(value * factor, 1.0) if name == 'windup_share' else value * factor
+
     for axis in ('pitch', 'yaw'):
         g = getattr(base, axis)
-        axes[axis] = replace(g, **{name: np.array(getattr(g, name) * factors)
+        axes[axis] = replace(g, **{name: np.array(scaled(name, getattr(g, name), factors))
                                    for name in g.__dict__})
     lane_gains = type(base)(**axes)
     sc = Scenario(name='lanes', duration=2.0, controllers=[kind],
@@ -231,7 +236,7 @@ def test_a_batch_with_one_gain_set_per_lane_equals_single_runs(kind):
     batch = simulate_batch(replace(sc, **{f'{kind}_gains': lane_gains}), kind, [4, 4, 4])
     for i, f in enumerate(factors):
         one = type(base)(**{axis: replace(getattr(base, axis), **{
-            name: getattr(getattr(base, axis), name) * f
+            name: float(scaled(name, getattr(getattr(base, axis), name), f))
             for name in getattr(base, axis).__dict__}) for axis in ('pitch', 'yaw')})
         alone = simulate(replace(sc, **{f'{kind}_gains': one}), kind)
         expected = alone.metrics['rmse_raw']
