@@ -106,7 +106,7 @@
         e_max: 0.464  # [0.01, 10]
         rotor_lead: 0.325  # [0, 5]
         rotor_lead_filter: 0.0475  # [0.005, 5]
-        windup_share: 1.0  # [0, 1]
+        windup_share: 0.0  # [0, 1]
       yaw:
         lam: 2.86  # [0.05, 20]
         gamma: 24.4  # [0, 1000]

@@ -26,9 +26,10 @@ def test_what_is_not_a_record_is_named(tmp_path, text):
         read_record(tmp_path / 'missing.json')
 
 
-def test_every_afc_record_in_docs_says_whether_it_has_a_rotor_lead():
-    # A gain a record lacks is the shipped one: a record made before the rotor lead
-    # existed must say rotor_lead 0, or it would fly with the shipped lead.
+def test_every_afc_record_in_docs_says_its_rotor_lead_and_windup_share():
+    # A gain a record lacks is the shipped one: a record made before the rotor lead and
+    # windup_share existed must say rotor_lead 0 and windup_share 1, the controller it was
+    # made with, or it would fly with the shipped ones.
     docs = Path(__file__).resolve().parent.parent / 'docs'
     records = sorted(docs.glob('*.json'))
     checked = 0
@@ -36,5 +37,6 @@ def test_every_afc_record_in_docs_says_whether_it_has_a_rotor_lead():
         afc = read_record(path).get('afc', {})
         for axis, gains in afc.items():
             assert 'rotor_lead' in gains, f'{path.name}: afc.{axis}'
+            assert 'windup_share' in gains, f'{path.name}: afc.{axis}'
             checked += 1
     assert checked >= 20

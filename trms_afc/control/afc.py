@@ -408,13 +408,15 @@ def default_gains() -> AfcGains:
     Return the shipped, tuned gains (3 significant digits).
 
     Round 10 of docs/tuning.md: the round 4 gains with the rotor lead, searched again; of
-    its three seeds, the one with the AFC's best held-out score.
+    its three seeds, the one with the AFC's best held-out score. Pitch's anti-windup judges
+    the adaptive part alone (``windup_share`` 0): the best held-out score of the shares
+    tried (docs/tuning.md, "Anti-windup").
     """
     return AfcGains(
         pitch=AfcAxisGains(lam=3.45, gamma=8.53, sigma=0.00523, eta=0.224, sigma_eps=0.012,
                            chi=2.78, beta=0.831, e_scale=0.387, de_scale=2.7,
                            observer_bandwidth=20.6, e_max=0.464, rotor_lead=0.325,
-                           rotor_lead_filter=0.0475),
+                           rotor_lead_filter=0.0475, windup_share=0.0),
         yaw=AfcAxisGains(lam=2.86, gamma=24.4, sigma=0.00449, eta=0.153, sigma_eps=0.146,
                          chi=0.742, beta=0.123, e_scale=0.0806, de_scale=2.83,
                          observer_bandwidth=36.1, e_max=2.43, rotor_lead=0.38,

@@ -4,8 +4,8 @@ PID baseline per axis, with a filtered derivative and conditional-integration an
 It sees exactly what the AFC sees: the quantised angle and the prefiltered reference with its
 rate. The derivative is r' minus a low-passed backward difference of the measured angle (so a
 reference step gives no derivative kick), the integral stops growing while the output is
-saturated in the direction the error asks for (the AFC's rule at its default
-``windup_share`` = 1).
+saturated in the direction the error asks for (the AFC's rule with ``windup_share`` 1,
+as on its yaw axis).
 Built with ``lanes=N`` an axis steps N independent copies on (N,) arrays (``trms_afc.lanes``).
 """
 
