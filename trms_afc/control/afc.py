@@ -409,8 +409,9 @@ def default_gains() -> AfcGains:
 
     Round 10 of docs/tuning.md: the round 4 gains with the rotor lead, searched again; of
     its three seeds, the one with the AFC's best held-out score. Pitch's anti-windup judges
-    the adaptive part alone (``windup_share`` 0): the best held-out score of the shares
-    tried (docs/tuning.md, "Anti-windup").
+    the adaptive part alone (``windup_share`` 0), yaw's the whole command: held out within
+    0.0001 rad of the best share tried, without its loss to a faster step shaping
+    (docs/tuning.md, "Anti-windup").
     """
     return AfcGains(
         pitch=AfcAxisGains(lam=3.45, gamma=8.53, sigma=0.00523, eta=0.224, sigma_eps=0.012,
