@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from trms_afc.base.fields import spec
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.simulation.closed_loop import at_limit
 from trms_afc.simulation.closed_loop import fold_recovery
@@ -221,8 +222,9 @@ def test_a_batch_with_one_gain_set_per_lane_equals_single_runs(kind):
     axes = {}
 
     def scaled(name, value, factor):
-        # A share cannot exceed the whole command: lane 0 gets 0.7 of it, the others all.
-        return np.minimum(value * factor, 1.0) if name == 'windup_share' else value * factor
+        # Held at the gain's declared maximum (windup_share: 1, the whole command).
+        hi = spec(type(base.pitch), name).hi
+        return value * factor if hi is None else np.minimum(value * factor, hi)
 
     for axis in ('pitch', 'yaw'):
         g = getattr(base, axis)
