@@ -51,6 +51,8 @@
       yaw_sign: 1  # 1 / -1
       pitch_zero: 0.0  # [-3.14159, 3.14159]
       yaw_zero: 0.0  # [-3.14159, 3.14159]
+      rest_time: 0.5  # [0, 10]
+      rest_tolerance: 0.01  # [0.001, 0.04]
     serial:
       port: '/dev/ttyACM0'
       baud: 460800  # [1200, 12000000]

@@ -72,6 +72,10 @@ def build(kind: str, tmp_path, monkeypatch, request, **overrides) -> Rig:
     """Build backend ``kind`` from the driver's parameter defaults with ``overrides``."""
     values = dict(common.defaults(driver_parameters.DRIVER_PARAMS), **overrides)
     values['hardware.stale_latency'] = 0.05  # a loaded test machine is no slow device
+    # These tests are about what a write and a read do, on a rig at rest: no wait for it to
+    # be at rest after the zeroing unless asked (test_real_rigs_hold_0_v_...).
+    if 'hardware.rest_time' not in overrides:
+        values['hardware.rest_time'] = 0.0
     if kind == 'sim':
         backend = make_backend('sim', params=values)
         rig = Rig(kind, backend, lambda: backend.u)
@@ -217,6 +221,30 @@ def test_every_backend_keeps_the_protocol_and_only_the_sim_injects_disturbances(
     b.arm()
     assert b.write(0.5, 0.0) == (0.5, 0.0)
     assert isinstance(b.read(), Reading)
+
+
+@pytest.mark.parametrize('kind', KINDS)
+def test_real_rigs_hold_0_v_after_open_until_the_beam_has_rested_at_the_zero(
+        kind, tmp_path, monkeypatch, request):
+    rig = build(kind, tmp_path, monkeypatch, request, **{'hardware.rest_time': 0.2})
+    b = rig.backend
+    b.open()
+    b.read()
+    if kind == 'sim':   # a simulated beam starts at rest, at its exact zero
+        assert b.write(1.0, -0.5) == (1.0, -0.5)
+        return
+    assert b.write(1.0, -0.5) == (0.0, 0.0) and b.armed
+    rig.settle()
+    assert rig.wait_for_volts((0.0, 0.0), timeout=0.0)
+    assert not b.status()['at_rest']
+    deadline = time.monotonic() + 2.0
+    while not b.status()['at_rest'] and time.monotonic() < deadline:
+        assert b.write(1.0, -0.5) == (0.0, 0.0)
+        rig.drive(0.01)
+    assert b.status()['at_rest'] and b.status()['rest_restarts'] == 0
+    assert b.write(1.0, -0.5) == (1.0, -0.5)
+    rig.settle()
+    assert rig.wait_for_volts((1.0, -0.5))
 
 
 def test_the_voltage_limit_comes_from_the_driver_parameters(tmp_path, monkeypatch, request):

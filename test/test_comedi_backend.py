@@ -32,7 +32,13 @@ def install(monkeypatch, **kwargs) -> FakeComedi:
 
 
 def backend_for(device: str, hardware: HardwareParams = None, **config) -> ComediBackend:
-    """Return a (closed) backend on ``device`` with ``config`` changes."""
+    """
+    Return a (closed) backend on ``device`` with ``config`` changes.
+
+    Without ``hardware``, with no wait for the beam at rest after open (``rest_time`` 0):
+    these tests are about the card; the wait has its own (``test_backend_contract``).
+    """
+    hardware = hardware or HardwareParams(rest_time=0.0)
     return ComediBackend(ComediConfig(device=device, **config), hardware)
 
 
@@ -146,7 +152,7 @@ def test_the_select_line_chooses_the_axis(monkeypatch, device):
 def test_counter_source_signs_and_zero(monkeypatch, device):
     fake = install(monkeypatch)
     fake.running = False
-    hw = HardwareParams(pitch_sign=-1, pitch_zero=0.1, yaw_zero=-0.2)
+    hw = HardwareParams(pitch_sign=-1, pitch_zero=0.1, yaw_zero=-0.2, rest_time=0.0)
     backend = backend_for(device, hw, encoder_source='counter')
     backend.open()
     x = list(fake.rig.plant.x)
@@ -163,7 +169,7 @@ def test_counter_source_signs_and_zero(monkeypatch, device):
 
 def test_io_errors_are_retried_then_raise_and_safe_stop_never_raises(monkeypatch, device):
     fake = install(monkeypatch)
-    backend = backend_for(device, HardwareParams(retries=2))
+    backend = backend_for(device, HardwareParams(retries=2, rest_time=0.0))
     backend.open()
     backend.write(1.0, 1.0)
     fake.fail('comedi_dio_bitfield2', 2)

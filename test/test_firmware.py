@@ -325,9 +325,9 @@ def fuzz_host(em: HostFirmware, rng: random.Random, frames: int, hellos: bool) -
 
 
 def backend_flies(em: HostFirmware) -> None:
-    """Require a clean handshake, arming and a command after the fuzzing."""
+    """Require a clean handshake, arming and a command after the fuzzing (rig at rest)."""
     backend = SerialBackend(SerialConfig(port=em.link, timeout=0.05),
-                            HardwareParams(retries=3))
+                            HardwareParams(retries=3, rest_time=0.0))
     backend.open()
     backend.arm()
     backend.write(1.0, -1.0)

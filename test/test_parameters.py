@@ -102,6 +102,25 @@ def test_reject_reason_uses_the_core_check():
     assert common.reject_reason(specs, values, {'pitch.period': 3.0}, strict) == 'core says no'
 
 
+def test_the_rest_tolerance_must_stay_below_the_jump_the_fault_check_allows():
+    # Taking the zero again moves an angle by up to hardware.rest_tolerance in one tick.
+    specs = dp.DRIVER_PARAMS
+    values = common.defaults(specs)
+
+    def reason(**changes):
+        changes = {k.replace('__', '.'): v for k, v in changes.items()}
+        return common.reject_reason(specs, values, changes, dp.check_driver)
+
+    # 500 Hz, 10 rad/s: one tick allows 0.02 rad plus the margin.
+    assert reason(fault__jump_margin=0.0) is None
+    assert reason(fault__jump_margin=0.0, rate_hz=1000.0) == (
+        'hardware.rest_tolerance (0.01 rad) must be below the jump of one tick the fault '
+        'check allows, fault.jump_margin + fault.max_rate / rate_hz (0.01 rad)')
+    assert reason(fault__jump_margin=0.001, rate_hz=1000.0) is None
+    assert reason(hardware__rest_tolerance=0.04, fault__jump_margin=0.01,
+                  fault__max_rate=1.0).startswith('hardware.rest_tolerance (0.04 rad)')
+
+
 def test_a_spec_whose_default_is_invalid_fails_at_once():
     with pytest.raises(ValueError, match='schema default rejected'):
         ParamSpec('x', float, 5.0, 0.0, 1.0, description='x')

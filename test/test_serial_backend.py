@@ -30,12 +30,19 @@ TIMEOUT = 0.05     # [s] per COMMAND: generous for a loaded machine
 RETRIES = 3
 
 
-def backend_for(link: str, retries: int = RETRIES, **config) -> SerialBackend:
-    """Return a (closed) backend on ``link`` with this file's timing."""
+def backend_for(link: str, retries: int = RETRIES, rest_time: float = 0.0,
+                **config) -> SerialBackend:
+    """
+    Return a (closed) backend on ``link`` with this file's timing.
+
+    Without the wait for the beam at rest (``rest_time`` 0) unless asked: these tests are
+    about the link, and their rig is at rest.
+    """
     base = dict(port=link, timeout=TIMEOUT, handshake_timeout=0.2, reconnect_interval=0.1)
     base.update(config)
     return SerialBackend(SerialConfig(**base), HardwareParams(retries=retries,
-                                                              stale_latency=0.02))
+                                                              stale_latency=0.02,
+                                                              rest_time=rest_time))
 
 
 @pytest.fixture(scope='session')
@@ -261,6 +268,41 @@ def test_readings_follow_the_rig(link):
     assert truth.pitch > 0.02
     assert abs(reading.pitch - truth.pitch) < 0.01 and abs(reading.yaw - truth.yaw) < 0.01
     assert abs(reading.pitch_rate - truth.pitch_rate) < 0.3 * abs(truth.pitch_rate) + 0.05
+
+
+def exchange(backend, seconds: float, volts=(1.0, 0.0)):
+    """Write ``volts`` and read every 2 ms for ``seconds``; yield after each exchange."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        backend.write(*volts)
+        yield backend.read()
+        time.sleep(2e-3)
+
+
+def test_a_swinging_beam_holds_the_motors_at_0_v_until_it_rests_and_is_zeroed_there(tmp_path):
+    # The emulator's beam only: the host firmware's cannot be moved by hand.
+    gc.collect()
+    with Emulator(str(tmp_path / 'ttyTRMS')) as em:
+        em.move_beam(0.3)            # let go 0.3 rad up: it swings
+        backend = backend_for(em.link, rest_time=0.3)
+        backend.open()
+        try:
+            for _ in exchange(backend, 1.0):
+                assert em.outputs == (0.0, 0.0)
+            status = backend.status()
+            assert not status['at_rest'] and status['rest_restarts'] > 0 and status['armed']
+            em.move_beam(0.0)        # caught, and held at the rest pose
+            for _ in exchange(backend, 1.0):
+                if em.outputs == (1.0, 0.0):
+                    break
+            assert backend.status()['at_rest'] and em.outputs == (1.0, 0.0)
+            for reading in exchange(backend, 0.5, (2.5, 0.0)):
+                pass
+            # Zeroed at the rest pose, not where the swing was when the backend opened.
+            truth = em.truth()
+            assert truth.pitch > 0.02 and abs(reading.pitch - truth.pitch) < 0.01
+        finally:
+            backend.close()
 
 
 def test_the_firmware_s_own_voltage_limit_wins(device):

@@ -273,6 +273,13 @@ class Emulator:
         with self._lock:
             self._boot()
 
+    def move_beam(self, pitch: float, yaw: float = 0.0) -> None:
+        """Put the beam at ``pitch`` / ``yaw`` [rad], at rest there (a hand moves it)."""
+        with self._lock:
+            x = list(self.rig.plant.x)
+            x[0], x[1], x[2], x[3] = pitch, 0.0, yaw, 0.0
+            self.rig.plant.x = x
+
     def flag_encoder_fault(self) -> None:
         """Make the next STATE report an illegal quadrature transition."""
         with self._lock:

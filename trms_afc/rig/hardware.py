@@ -10,13 +10,16 @@ the next sample). A hook raises ``TransientError`` for what a retry may cure; th
 retries ``HardwareParams.retries`` times, then raises ``BackendError``.
 
 Angles come from encoder counts through ``CountDecoder``: unwrapped modulo the counter width,
-zeroed at the first sample after open (and after a firmware restart): the rig must be at
-rest then, at ``pitch_zero`` / ``yaw_zero``. Rates are estimated as in the simulation
-(``sensing.RateEstimator``) from the device's sample times when it has a clock. A sample is
-``stale`` when it took longer than ``stale_latency`` or the device gave no new sample, and
-``implausible`` when the device flags an encoder fault or an angle is not finite. Jumps
-faster than the rig can move are the driver's check (``safety.FaultDetector``), not repeated
-here.
+zeroed at the first sample after open (and after a firmware restart) at ``pitch_zero`` /
+``yaw_zero``. The beam must be at rest there, which ``RestCheck`` verifies: after each zeroing
+the motors stay at 0 V until both angles have stayed within ``rest_tolerance`` of the zero for
+``rest_time``; a larger move takes the zero again at that sample and starts the wait anew
+(a zero taken mid-swing would offset every angle the controllers see). Rates are estimated
+as in the simulation (``sensing.RateEstimator``) from the device's sample times when it has
+a clock. A sample is ``stale`` when it took longer than ``stale_latency`` or the device gave
+no new sample, and ``implausible`` when the device flags an encoder fault or an angle is not
+finite. Jumps faster than the rig can move are the driver's check (``safety.FaultDetector``),
+not repeated here.
 """
 
 from dataclasses import dataclass
@@ -63,6 +66,15 @@ class HardwareParams:
                                '(docs/hardware.md, calibration) [rad]')
     yaw_zero: float = ranged(0.0, -3.141592653589793, 3.141592653589793,
                              'real rigs: yaw of the pose at open [rad]')
+    rest_time: float = ranged(0.5, 0.0, 10.0,
+                              'real rigs: after zeroing the angles (open, firmware restart) '
+                              'the motors stay at 0 V until the beam has been at rest this '
+                              'long; 0 trusts the first sample [s]')
+    rest_tolerance: float = ranged(0.01, 0.001, 0.04,
+                                   'real rigs: a move of either angle further than this from '
+                                   'the zero during hardware.rest_time takes the zero again '
+                                   'there (below fault.jump_margin + fault.max_rate / '
+                                   'rate_hz) [rad]')
 
     def validate(self) -> None:
         """Raise ValueError naming the bad field."""
@@ -116,6 +128,46 @@ class CountDecoder:
         return self.zero + self.sign * self.count * self.resolution
 
 
+class RestCheck:
+    """
+    Whether the beam has stayed at the zero pose long enough to trust the zero.
+
+    ``start(t)`` at a zeroing; then ``update(offsets, t)`` per sample, with both angles'
+    distance from the zero [rad] at device time ``t`` [s], returns ``MOVED`` (take the zero
+    again here: the wait starts anew), ``WAITING`` or ``AT_REST`` (from then on, for good).
+    """
+
+    WAITING = 'waiting'
+    MOVED = 'moved'
+    AT_REST = 'at rest'
+
+    def __init__(self, rest_time: float, tolerance: float):
+        self.rest_time = rest_time
+        self.tolerance = tolerance
+        self.restarts = 0
+        self.start(None)
+
+    def start(self, t: Optional[float]) -> None:
+        """Wait anew: a zero was taken at ``t`` (None: at the next sample)."""
+        self.since = t
+        self.at_rest = self.rest_time <= 0.0
+
+    def update(self, offsets: Tuple[float, float], t: float) -> str:
+        """Judge one sample; see the class docstring."""
+        if self.at_rest:
+            return self.AT_REST
+        if self.since is None:
+            self.since = t
+        if not max(abs(a) for a in offsets) <= self.tolerance:
+            self.restarts += 1
+            self.since = t
+            return self.MOVED
+        if t - self.since >= self.rest_time:
+            self.at_rest = True
+            return self.AT_REST
+        return self.WAITING
+
+
 class HardwareBackend:
     """The contract of ``backends`` over a real rig's I/O hooks (see the module docstring)."""
 
@@ -140,6 +192,7 @@ class HardwareBackend:
         self._rates = None
         self._last = None            # (RawSample, Reading) of the previous sample
         self._seq = 0
+        self.rest = RestCheck(self.hardware.rest_time, self.hardware.rest_tolerance)
 
     def _fresh_counters(self) -> Dict[str, object]:
         return empty_status()
@@ -177,8 +230,12 @@ class HardwareBackend:
 
     @property
     def output(self) -> Tuple[float, float]:
-        """Return what the device is told to apply: the held command if armed, else 0 V."""
-        return self.u if self.armed else (0.0, 0.0)
+        """
+        Return what the device is told to apply: the held command if armed, else 0 V.
+
+        Also 0 V until the beam has been at rest since the last zeroing (``RestCheck``).
+        """
+        return self.u if self.armed and self.rest.at_rest else (0.0, 0.0)
 
     @property
     def time(self) -> float:
@@ -273,7 +330,8 @@ class HardwareBackend:
 
     def status(self) -> Dict[str, object]:
         """Return the counters (``backends.STATUS_KEYS`` and this backend's extras)."""
-        return dict(self.counters, armed=self.armed, disarmed_because=self.disarmed_because)
+        return dict(self.counters, armed=self.armed, disarmed_because=self.disarmed_because,
+                    at_rest=self.rest.at_rest, rest_restarts=self.rest.restarts)
 
     def set_sensing(self, params: SensingParams) -> None:
         """Use the new rate filter cutoff (the other sensing fields model a simulated rig)."""
@@ -289,6 +347,7 @@ class HardwareBackend:
                           CountDecoder(counts_per_rev[1], bits, h.yaw_sign, h.yaw_zero))
         self._rates = None
         self._last = None
+        self.rest.start(None)
 
     def _retrying(self, what: str, attempt):
         """Run ``attempt`` up to 1 + retries times while it raises TransientError."""
@@ -310,7 +369,7 @@ class HardwareBackend:
         c['max_latency_s'] = max(c['max_latency_s'], s.latency)
         if self._rates is None:
             self._rates = (RateEstimator(self._cutoff), RateEstimator(self._cutoff))
-        angles = (self._decoders[0].angle(s.counts[0]), self._decoders[1].angle(s.counts[1]))
+        angles = self._angles(s)
         dt = 0.0
         implausible = s.fault or not all(math.isfinite(a) for a in angles)
         if self._last is not None:
@@ -322,6 +381,10 @@ class HardwareBackend:
             c['stale_readings'] += 1
             return replace(self._last[1], stale=True)
         stale = s.latency > self.hardware.stale_latency or (self._last is not None and dt <= 0.0)
+        if not implausible and self._moved_from_zero(angles, s):
+            angles = self._angles(s)
+            for estimator in self._rates:   # no rate from the jump back to the zero
+                estimator.reset()
         rates = (self._rates[0].update(angles[0], dt), self._rates[1].update(angles[1], dt))
         self._seq += 1
         c['stale_readings'] += stale
@@ -330,3 +393,19 @@ class HardwareBackend:
                           seq=self._seq, stale=stale, implausible=implausible)
         self._last = (s, reading)
         return reading
+
+    def _angles(self, s: RawSample) -> Tuple[float, float]:
+        return (self._decoders[0].angle(s.counts[0]), self._decoders[1].angle(s.counts[1]))
+
+    def _moved_from_zero(self, angles: Tuple[float, float], s: RawSample) -> bool:
+        """Feed the rest check; on a move take this sample as the zero, return True."""
+        if self.rest.at_rest:
+            return False
+        h = self.hardware
+        offsets = (angles[0] - h.pitch_zero, angles[1] - h.yaw_zero)
+        t = s.device_time if s.device_time is not None else s.stamp
+        if self.rest.update(offsets, t) != RestCheck.MOVED:
+            return False
+        for decoder in self._decoders:
+            decoder.reset()
+        return True

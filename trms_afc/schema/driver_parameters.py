@@ -207,7 +207,15 @@ def check_driver(values: Mapping[str, object]) -> None:
     wind_params(values)
     plant_params(values)
     soft_limits(values)
-    hardware_params(values)
+    hardware = hardware_params(values)
+    faults = fault_limits(values)
+    # Taking the zero again moves an angle by up to rest_tolerance in one tick: the fault
+    # check must allow that jump.
+    jump = faults.jump_margin + faults.max_rate / values['rate_hz']
+    if hardware.rest_tolerance >= jump:
+        raise ValueError(f'hardware.rest_tolerance ({hardware.rest_tolerance:g} rad) must be '
+                         'below the jump of one tick the fault check allows, fault.jump_margin '
+                         f'+ fault.max_rate / rate_hz ({jump:g} rad)')
     serial_config(values)
     comedi_config(values)
 
