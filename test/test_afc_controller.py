@@ -133,6 +133,24 @@ def test_a_driver_in_estop_or_fault_freezes_adaptation(loop):
     assert all(a.adapting for a in controller.controller.axes)
 
 
+def test_a_rig_not_yet_at_rest_freezes_adaptation(loop):
+    # A real rig holds 0 V after its zeroing until the beam has rested: nothing to learn from.
+    controller, commands, _, h = loop
+    diag = DiagnosticArray(status=[DiagnosticStatus(
+        hardware_id='trms_driver', values=[KeyValue(key='state', value='ACTIVE'),
+                                           KeyValue(key='rig_at_rest', value='False')])])
+    controller._on_diagnostics(diag)
+    controller._on_joint_state(joint_state(0.0, 0.0))
+    controller._on_reference(joint_state(0.3, 0.3))
+    assert h.spin_until(lambda: controller.counters['steps'] > 2)
+    assert not any(a.adapting for a in controller.controller.axes)
+    diag.status[0].values[1].value = 'True'
+    controller._on_diagnostics(diag)
+    steps = controller.counters['steps']
+    assert h.spin_until(lambda: controller.counters['steps'] > steps + 2)
+    assert all(a.adapting for a in controller.controller.axes)
+
+
 def test_an_exception_in_a_callback_is_counted_not_raised(loop):
     controller = loop[0]
     controller._on_joint_state(joint_state(0.0, 0.0))

@@ -20,6 +20,39 @@ def _core():
     return core, values['slew_rate']
 
 
+class Settling(SimBackend):
+    """A simulated rig that reports what a real one does after its zeroing."""
+
+    at_rest = False
+
+
+def test_a_rig_waiting_for_rest_is_announced_at_each_change_and_on_diagnostics():
+    values = {spec.name: spec.default for spec in driver_parameters.DRIVER_PARAMS}
+    backend = Settling()
+    backend.open()
+    logs, changes = [], []
+    core = DriverCore(backend, driver_parameters.driver_settings(values),
+                      log=lambda level, text, key: logs.append((level, text)),
+                      on_state_change=lambda: changes.append(core.diagnostics_values(
+                          time.monotonic())['rig_at_rest']))
+    core.tick(time.monotonic())
+    core.tick(time.monotonic())
+    assert changes == [False] and logs[-1][0] == 'warn' and 'rest' in logs[-1][1]
+    backend.at_rest = True
+    core.tick(time.monotonic())
+    core.tick(time.monotonic())
+    assert changes == [False, True] and logs[-1][0] == 'info'
+    assert core.diagnostics_values(time.monotonic())['rig_at_rest'] is True
+
+
+def test_a_rig_at_rest_from_the_start_announces_nothing():
+    core, _ = _core()
+    changes = []
+    core.on_state_change = lambda: changes.append(1)
+    core.tick(time.monotonic())
+    assert changes == [] and core.rig_at_rest is True
+
+
 def test_a_command_reaches_the_rig_at_the_next_tick_and_the_newest_wins():
     core, slew = _core()
     core.tick(time.monotonic())

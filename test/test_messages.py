@@ -1,6 +1,9 @@
 """The message conversions shared by the nodes (``trms_afc.ros.messages``)."""
 
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
 
 from trms_afc.ros import messages
 from trms_afc.schema import interfaces
@@ -22,3 +25,15 @@ def test_write_joint_state_overwrites_the_message_in_place():
     assert all(a is b for a, b in zip(arrays, (msg.position, msg.velocity, msg.effort)))
     parsed, why = messages.axes(msg)
     assert why == '' and parsed['yaw'] == (2.0, 4.0, 0.5)
+
+
+def test_the_driver_s_rig_at_rest_is_read_from_its_own_status_only():
+    def status(node, **values):
+        return DiagnosticStatus(hardware_id=node, values=[KeyValue(key=k, value=v)
+                                                          for k, v in values.items()])
+    read = messages.driver_rig_at_rest
+    assert read(DiagnosticArray(status=[status('afc_controller', rig_at_rest='False')])) is None
+    assert read(DiagnosticArray(status=[status('trms_driver', state='ACTIVE')])) is None
+    assert read(DiagnosticArray(status=[status('trms_driver', rig_at_rest='False')])) is False
+    assert read(DiagnosticArray(status=[status('afc_controller'),
+                                        status('trms_driver', rig_at_rest='True')])) is True

@@ -2,6 +2,9 @@
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
 import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -85,6 +88,22 @@ def test_restart_resets_the_reference_clock(generator):
     # The default yaw sine starts again from 0, blended in: no jump in what is published.
     for (r0, dr0, _), (r1, dr1, _) in zip(before, after):
         assert abs(r1 - r0) < 0.02 and abs(dr1 - dr0) < 0.2
+
+
+def test_the_clock_is_held_at_0_while_the_driver_waits_for_the_beam_at_rest(generator):
+    node, got, h = generator
+    h.spin_until(lambda: node.time > 0.3, 2.0)
+
+    def driver_says(at_rest: str) -> None:
+        node._on_diagnostics(DiagnosticArray(status=[DiagnosticStatus(
+            hardware_id='trms_driver', values=[KeyValue(key='rig_at_rest', value=at_rest)])]))
+    driver_says('False')
+    count = len(got)
+    h.spin_until(lambda: len(got) > count + 20, 2.0)
+    assert len(got) > count + 20 and node.time < 0.05   # published, at t = 0 all along
+    driver_says('True')
+    h.spin_until(lambda: node.time > 0.2, 2.0)
+    assert node.time > 0.2
 
 
 def test_published_positions_never_leave_the_rig_range(generator):

@@ -2,6 +2,9 @@
 
 import io
 
+from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import KeyValue
 from sensor_msgs.msg import JointState
 
 from trms_afc.nodes import trms_monitor
@@ -24,6 +27,30 @@ def test_the_status_line_names_what_it_waits_for_until_data_comes(ros_context):
         line = monitor.status_line()
         assert 'nan' not in line.split('| wind')[0], line
         assert 'pitch +0.100 (ref +0.300)' in line and 'applied +1.50 -0.50' in line
+    finally:
+        monitor.destroy_node()
+
+
+def test_the_loop_is_not_closed_while_the_driver_waits_for_the_beam_at_rest(ros_context):
+    monitor = TrmsMonitor(printer=None, context=ros_context, namespace='/rig1')
+    try:
+        monitor._on_joint_states(messages.joint_state(JointState().header.stamp, (0.1, 0.2),
+                                                      (0.0, 0.0), (0.0, 0.0)))
+        monitor._on_reference(messages.joint_state(JointState().header.stamp, (0.3, 0.4),
+                                                   (0.0, 0.0)))
+        monitor._on_command(messages.float_array((2.0, -1.0)))
+        assert monitor.ready()
+
+        def driver_says(at_rest: str) -> None:
+            monitor._on_diagnostics(DiagnosticArray(status=[DiagnosticStatus(
+                hardware_id='trms_driver', values=[KeyValue(key='rig_at_rest',
+                                                            value=at_rest)])]))
+        driver_says('False')
+        assert not monitor.ready()
+        assert monitor.status_line() == ('waiting for the beam at rest (the driver holds 0 V '
+                                         'until then) ...')
+        driver_says('True')
+        assert monitor.ready()
     finally:
         monitor.destroy_node()
 

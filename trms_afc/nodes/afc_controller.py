@@ -42,7 +42,9 @@ Until it has both a joint state and a reference the node publishes nothing (the 
   itself from the held states; the rate / acceleration estimators restart from the new
   angle so the gap does not look like a jump.
 * the driver reports ESTOP or FAULT on ``diagnostics``: adaptation is frozen (commands are
-  still published; the driver rejects them) until it reports ACTIVE again.
+  still published; the driver rejects them) until it reports ACTIVE again. The same while
+  it reports ``rig_at_rest`` False (a real rig holds 0 V after its angles were zeroed until
+  the beam has been at rest): what the controller would learn then, the motors never got.
 * a reference that stops is held. ``~/reset`` zeroes the adaptive states (or PID
   integrals). A restarted controller process starts from zero states.
 
@@ -120,6 +122,7 @@ class AfcController(Node):
         self.state_watchdog = rules.Watchdog(self.params['state_timeout'])
         self.stamp_order = rules.StampOrder()
         self.driver_state = rules.DriverState.ACTIVE.value  # as the driver last reported
+        self.rig_at_rest = True    # as the driver last reported (a real rig: False at first)
         self.period = 1.0 / self.params['rate_hz']
         self.phase = PhaseLock(self.period, self._lead(), self.params['phase_gain'])
         self.arrival_mode = False
@@ -228,6 +231,9 @@ class AfcController(Node):
             self.reference = axes
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        at_rest = messages.driver_rig_at_rest(msg)
+        if at_rest is not None:
+            self.rig_at_rest = at_rest
         for status in msg.status:
             if status.hardware_id == interfaces.DRIVER:
                 for kv in status.values:
@@ -290,7 +296,8 @@ class AfcController(Node):
         if not usable:
             self.counters['stale_ticks'] += 1
             return
-        self.controller.freeze(self.driver_state != rules.DriverState.ACTIVE.value)
+        self.controller.freeze(self.driver_state != rules.DriverState.ACTIVE.value
+                               or not self.rig_at_rest)
         m, r = self.measurement, self.reference
         volts, terms = self.controller.step(m['pitch'][0], m['yaw'][0], r['pitch'], r['yaw'], dt)
         self.counters['steps'] += 1

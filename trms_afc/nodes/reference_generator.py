@@ -14,11 +14,16 @@ reference at t = 0 (the offset), clamped to the range. The published position is
 the range once more (``rules.clamp``), so no value outside the rig's angle range and no
 non-finite value can be published whatever the filter state; an exception in a callback is
 logged and that sample is skipped (the node keeps running).
+
+While the driver reports ``rig_at_rest`` False on ``diagnostics`` (a real rig holds 0 V after
+its angles were zeroed until the beam has been at rest), the clock is held at t = 0: the
+references start when the rig can follow them, not during the wait.
 """
 
 import math
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -59,9 +64,12 @@ class ReferenceGenerator(Node):
                                             limits=(lo, hi))
         self._start = time.monotonic()
         self._last_tick = self._start
+        self.rig_waiting = False   # the driver reports a rig not yet at rest: clock held at 0
         self.guard = CallbackGuard(self, lambda name, err: f'{type(err).__name__}: {err}')
         g = self.guard.wrap
         self.create_service(Trigger, '~/restart', g(self._on_restart))
+        messages.create_subscription(self, DiagnosticArray, 'diagnostics',
+                                     g(self._on_diagnostics))
         self.create_timer(1.0 / self.params['rate_hz'], g(self._on_tick))
 
     def sample(self, now: float):
@@ -83,15 +91,30 @@ class ReferenceGenerator(Node):
         return time.monotonic() - self._start
 
     def _on_tick(self) -> None:
-        pitch, yaw = self.sample(time.monotonic())   # in the order of JOINT_NAMES
+        now = time.monotonic()
+        if self.rig_waiting:
+            self._start = now
+        pitch, yaw = self.sample(now)   # in the order of JOINT_NAMES
         self._pub.publish(messages.write_joint_state(
             self._msg, self.get_clock().now().nanoseconds, (pitch[0], yaw[0]),
             (pitch[1], yaw[1]), (pitch[2], yaw[2])))
 
-    def _on_restart(self, request, response):
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        at_rest = messages.driver_rig_at_rest(msg)
+        if at_rest is None:
+            return
+        if not at_rest and not self.rig_waiting:
+            self.restart_clock()
+        self.rig_waiting = not at_rest
+
+    def restart_clock(self) -> None:
+        """Start the shapes again at t = 0, blended in from where the references are."""
         self._start = time.monotonic()
         for ref in self.axes.values():
-            ref.restart()       # the shape starts again, blended in from where it was
+            ref.restart()
+
+    def _on_restart(self, request, response):
+        self.restart_clock()
         response.success = True
         response.message = 'reference clock restarted at t = 0'
         return response

@@ -89,12 +89,15 @@ class TrmsDriver(Node):
         # card or firmware raises BackendError naming it; main() exits with that message.
         self.backend.open()
         atexit.register(self.halt, 'process exit')
-        if run_loop:
-            self.core.begin()
-            self.rig_loop.start()
+        # The first log call and the first diagnostics publish cost tens of ms or more: here,
+        # not in the loop's first ticks, where a serial firmware's 100 ms watchdog would trip.
         self.get_logger().info(
             f'{self.backend.capabilities().description}; {p["rate_hz"]:g} Hz, command_timeout '
             f'{p["command_timeout"]:g} s, slew_rate {p["slew_rate"]:g} V/s')
+        if run_loop:
+            self.core.begin()
+            self._publish_diagnostics()
+            self.rig_loop.start()
 
     def _stopping(self):
         return 'the driver is stopping' if self.core.halted else None

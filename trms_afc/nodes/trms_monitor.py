@@ -50,6 +50,7 @@ class TrmsMonitor(Node):
         self.seen = set()
         self.rows = []
         self.controller_kind = ''  # as the controller reports it on diagnostics
+        self.rig_waiting = False   # the driver reports a rig not yet at rest (rig_at_rest)
         self._t0 = None
         self._printer = printer
         self.wind_client = self.create_client(SetBool, f'{interfaces.DRIVER}/enable_wind')
@@ -98,10 +99,13 @@ class TrmsMonitor(Node):
             if status.hardware_id == interfaces.CONTROLLER:
                 values = {kv.key: kv.value for kv in status.values}
                 self.controller_kind = values.get('controller', self.controller_kind)
+        at_rest = messages.driver_rig_at_rest(msg)
+        if at_rest is not None:
+            self.rig_waiting = not at_rest
 
     def ready(self) -> bool:
-        """Tell whether the loop is closed: angles, references and commands are flowing."""
-        return set(LOOP_TOPICS) <= self.seen
+        """Tell whether the loop is closed: angles, references, commands flow, rig at rest."""
+        return set(LOOP_TOPICS) <= self.seen and not self.rig_waiting
 
     @property
     def recording(self) -> bool:
@@ -135,8 +139,11 @@ class TrmsMonitor(Node):
 
     def waiting_for(self) -> str:
         """Name what the loop still waits for, with its full topic names ('' if nothing)."""
-        missing = [t for t in LOOP_TOPICS if t not in self.seen]
-        return ', '.join(f'{t} on {self.resolve_topic_name(t)}' for t in missing)
+        missing = [f'{t} on {self.resolve_topic_name(t)}' for t in LOOP_TOPICS
+                   if t not in self.seen]
+        if self.rig_waiting:
+            missing.append('the beam at rest (the driver holds 0 V until then)')
+        return ', '.join(missing)
 
     def status_line(self) -> str:
         """Format one line: time, angles and references, voltages, wind (or what is awaited)."""

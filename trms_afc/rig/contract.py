@@ -16,6 +16,9 @@ the same tests on each:
 * ``arm()``: allow ``write`` to drive the motors again after a reconnect. ``open`` arms;
   ``safe_stop`` does not disarm; a reconnect or a lost firmware session disarms, so a
   reconnect never re-arms the motors by itself: 0 V until the driver calls ``arm()``.
+* ``at_rest``: False while ``write`` holds 0 V because the rig has not yet been at rest
+  since its angles were zeroed (a real rig, ``rig.hardware.RestCheck``); a simulated rig
+  starts at rest at its exact zero and is always True.
 * ``capabilities() -> Capabilities`` and ``status() -> dict`` (``STATUS_KEYS`` counters,
   plus per-backend extras).
 * Transient I/O errors (timeouts, CRC errors, truncated frames) are retried a bounded number
@@ -95,6 +98,7 @@ class RigBackend(Protocol):
     name: str
     is_open: bool
     armed: bool
+    at_rest: bool
 
     def open(self) -> None:
         """Connect and arm, motors at 0 V."""

@@ -235,7 +235,12 @@ class HardwareBackend:
 
         Also 0 V until the beam has been at rest since the last zeroing (``RestCheck``).
         """
-        return self.u if self.armed and self.rest.at_rest else (0.0, 0.0)
+        return self.u if self.armed and self.at_rest else (0.0, 0.0)
+
+    @property
+    def at_rest(self) -> bool:
+        """Tell whether the beam has been at rest since the last zeroing (``RestCheck``)."""
+        return self.rest.at_rest
 
     @property
     def time(self) -> float:

@@ -67,6 +67,7 @@ class SimBackend:
     """The simulated TRMS: plant, wind, jerk pulses and encoder model in real time."""
 
     name = 'sim'
+    at_rest = True   # the simulated beam starts at rest, at its exact zero
 
     def __init__(self, plant_params: PlantParams = None, plant_dt: float = 1e-3,
                  wind_params: WindParams = None, sensing_params: SensingParams = None,

@@ -7,6 +7,7 @@ values, so that every node builds and checks messages the same way.
 """
 
 from typing import Mapping
+from typing import Optional
 from typing import Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -106,3 +107,13 @@ def diagnostics(node, stamp, values: Mapping[str, object], message: str = 'ok',
     msg.header.stamp = stamp
     msg.status = [status]
     return msg
+
+
+def driver_rig_at_rest(msg: DiagnosticArray) -> Optional[bool]:
+    """Return the driver's ``rig_at_rest`` in ``msg`` (None: not the driver's, or absent)."""
+    for status in msg.status:
+        if status.hardware_id == interfaces.DRIVER:
+            for kv in status.values:
+                if kv.key == 'rig_at_rest':
+                    return kv.value != 'False'
+    return None

@@ -24,6 +24,10 @@ reason while the cause persists. After a reset the motors stay at 0 V until a fr
 arrives, then ramp at ``slew_rate``.
 
 ``halt(reason)`` is the first step of every way out: 0 V, and nothing but 0 V after it.
+
+A real rig also holds 0 V by itself after its angles are zeroed, until the beam has been at
+rest (``RigBackend.at_rest``): each change of that is logged and published at once on
+``diagnostics`` (``rig_at_rest``), where the controller freezes its adaptation meanwhile.
 """
 
 from dataclasses import dataclass
@@ -103,6 +107,7 @@ class DriverCore:
         self._max_command_age = 0.0
         self._tick_gap = 0.0        # [s] between the last two ticks of the rig loop
         self._worst_trip_age = 0.0  # [s] command age at the worst trip not of our own stall
+        self.rig_at_rest = None     # backend.at_rest at the last tick (None: no tick yet)
 
     # -- the way out -------------------------------------------------------------------
 
@@ -223,9 +228,12 @@ class DriverCore:
 
         The time since the core was built (the backend's ``open``, seconds on a first run
         after a change) is no late tick, and no wall time for the simulation to catch up.
+        A real rig that waits for its beam at rest is announced here, before the loop.
         """
         with self.lock:
             self.loop.restart(time.monotonic() if now is None else now)
+            if self.backend.at_rest is not self.rig_at_rest:
+                self._rest_changed()
 
     def tick(self, now: float = None) -> Optional[Reading]:
         """
@@ -242,6 +250,8 @@ class DriverCore:
             self.counters['late_ticks'] = self.loop.late_ticks
             self.backend.advance(elapsed)
             reading = self.backend.read()
+            if self.backend.at_rest is not self.rig_at_rest:
+                self._rest_changed()
             self.sample = rules.SensorSample.of(reading)
             if self.safety.state is not DriverState.FAULT:
                 reason = self.faults.check(self.sample, self.applied, now)
@@ -253,6 +263,18 @@ class DriverCore:
                 self.counters['stale_readings'] += 1
                 return None
             return reading
+
+    def _rest_changed(self) -> None:
+        """Tell whether a real rig holds 0 V until its beam has rested at the new zero."""
+        was, self.rig_at_rest = self.rig_at_rest, self.backend.at_rest
+        if self.rig_at_rest and was is None:
+            return   # at rest from the start (a simulated rig): nothing to announce
+        if self.rig_at_rest:
+            self.log('info', 'the beam is at rest at its zero: the motors follow commands', None)
+        else:
+            self.log('warn', 'angles zeroed: 0 V on both motors until the beam has been at rest '
+                             'for hardware.rest_time', None)
+        self.on_state_change()
 
     def command(self, volts: Optional[Tuple[float, float]], reason: str = '') -> bool:
         """
@@ -420,7 +442,8 @@ class DriverCore:
                       'max_command_age_ms': f'{self._max_command_age * 1e3:.2f}',
                       'worst_trip_command_age_ms': f'{self._worst_trip_age * 1e3:.2f}',
                       'u_main': f'{self.applied[0]:.4f}', 'u_tail': f'{self.applied[1]:.4f}',
-                      'u_limit': f'{self.shaper.u_limit:g}'}
+                      'u_limit': f'{self.shaper.u_limit:g}',
+                      'rig_at_rest': bool(self.backend.at_rest)}
             self._max_command_age = 0.0
             values.update(self.counters)
             values['skipped_ticks'] = skipped_ticks
