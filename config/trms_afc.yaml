@@ -140,6 +140,7 @@
 /**/reference_generator:
   ros__parameters:
     rate_hz: 100.0  # [1, 2000]
+    hold_until_restart: false
     prefilter_bandwidth: 2.5  # [0.05, 50]
     pitch:
       kind: 'step'  # constant / step / square / sine / triangle / multisine

@@ -106,6 +106,19 @@ def test_the_clock_is_held_at_0_while_the_driver_waits_for_the_beam_at_rest(gene
     assert node.time > 0.2
 
 
+def test_hold_until_restart_starts_the_clock_at_the_first_restart(harness):
+    node = harness.add(ReferenceGenerator(
+        context=harness.context, namespace=harness.namespace,
+        parameter_overrides=[Parameter('hold_until_restart', value=True)]))
+    start = time.monotonic()
+    harness.spin_until(lambda: time.monotonic() - start > 0.3, 1.0)
+    assert node.time < 0.05
+    answer = harness.call(Trigger, 'reference_generator/restart', Trigger.Request())
+    assert answer.success
+    harness.spin_until(lambda: node.time > 0.2, 2.0)
+    assert node.time > 0.2
+
+
 def test_published_positions_never_leave_the_rig_range(generator):
     node = generator[0]
     for axis, (lo, hi) in (('pitch', PITCH_RANGE), ('yaw', YAW_RANGE)):

@@ -15,9 +15,13 @@ the range once more (``rules.clamp``), so no value outside the rig's angle range
 non-finite value can be published whatever the filter state; an exception in a callback is
 logged and that sample is skipped (the node keeps running).
 
-While the driver reports ``rig_at_rest`` False on ``diagnostics`` (a real rig holds 0 V after
-its angles were zeroed until the beam has been at rest), the clock is held at t = 0: the
-references start when the rig can follow them, not during the wait.
+With ``hold_until_restart`` the clock stays at t = 0 until the first ``~/restart``:
+``trms_bringup`` restarts it when the loop has closed, and a reference that had already run
+while the nodes found each other would be blended back from where it was, a bump at the
+start of the recorded run. While the driver reports ``rig_at_rest`` False on
+``diagnostics`` (a real rig holds 0 V after its angles were zeroed until the beam has been
+at rest), the clock is held at t = 0 too: the references start when the rig can follow
+them, not during the wait.
 """
 
 import math
@@ -65,6 +69,7 @@ class ReferenceGenerator(Node):
         self._start = time.monotonic()
         self._last_tick = self._start
         self.rig_waiting = False   # the driver reports a rig not yet at rest: clock held at 0
+        self.held = self.params['hold_until_restart']   # clock held at 0 until ~/restart
         self.guard = CallbackGuard(self, lambda name, err: f'{type(err).__name__}: {err}')
         g = self.guard.wrap
         self.create_service(Trigger, '~/restart', g(self._on_restart))
@@ -92,7 +97,7 @@ class ReferenceGenerator(Node):
 
     def _on_tick(self) -> None:
         now = time.monotonic()
-        if self.rig_waiting:
+        if self.rig_waiting or self.held:
             self._start = now
         pitch, yaw = self.sample(now)   # in the order of JOINT_NAMES
         self._pub.publish(messages.write_joint_state(
@@ -114,6 +119,7 @@ class ReferenceGenerator(Node):
             ref.restart()
 
     def _on_restart(self, request, response):
+        self.held = False
         self.restart_clock()
         response.success = True
         response.message = 'reference clock restarted at t = 0'

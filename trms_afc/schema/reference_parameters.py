@@ -23,6 +23,9 @@ DEFAULT_REFERENCES = {
 REFERENCE_PARAMS = (
     ParamSpec('rate_hz', float, 100.0, 1.0, 2000.0, read_only=True,
               description='reference publishing rate [Hz]'),
+    ParamSpec('hold_until_restart', bool, False, read_only=True,
+              description='hold the reference clock at t = 0 until the first ~/restart '
+                          '(trms_bringup sets it: its run starts when the loop has closed)'),
 ) + field_specs(Shaping, '') + tuple(
     spec for axis in AXES
     for spec in axis_specs(axis, DEFAULT_REFERENCES[axis], axis))

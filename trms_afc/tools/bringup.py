@@ -310,6 +310,8 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, KeyError) as err:
         print(f'[bringup] error: {err}', file=sys.stderr)
         return 2
+    # The run starts at the reference restart below, once the loop has closed.
+    changes[interfaces.REFERENCE].setdefault('hold_until_restart', True)
     if args.discovery:
         # Before the children start and before rclpy.init: both read it from here.
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = args.discovery.upper()
