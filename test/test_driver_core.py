@@ -21,9 +21,13 @@ def _core():
 
 
 class Settling(SimBackend):
-    """A simulated rig that reports what a real one does after its zeroing."""
+    """A simulated rig that does what a real one does after its zeroing: 0 V until at rest."""
 
     at_rest = False
+
+    def write(self, u_main, u_tail):
+        """Hold 0 V until at rest."""
+        return super().write(u_main, u_tail) if self.at_rest else super().write(0.0, 0.0)
 
 
 def test_a_rig_waiting_for_rest_is_announced_at_each_change_and_on_diagnostics():
@@ -43,6 +47,25 @@ def test_a_rig_waiting_for_rest_is_announced_at_each_change_and_on_diagnostics()
     core.tick(time.monotonic())
     assert changes == [False, True] and logs[-1][0] == 'info'
     assert core.diagnostics_values(time.monotonic())['rig_at_rest'] is True
+
+
+def test_the_motors_ramp_from_0_v_when_the_rig_comes_to_rest():
+    values = {spec.name: spec.default for spec in driver_parameters.DRIVER_PARAMS}
+    backend = Settling()
+    backend.open()
+    core = DriverCore(backend, driver_parameters.driver_settings(values), log=lambda *a: None)
+    core.command((2.0, -2.0))
+    for _ in range(5):   # the target is ramped to, but the rig holds 0 V
+        time.sleep(0.02)
+        core.command((2.0, -2.0))
+        core.tick(time.monotonic())
+    assert core.applied == (0.0, 0.0)
+    backend.at_rest = True
+    before = core._last_write
+    core.tick(time.monotonic())
+    ramp = values['slew_rate'] * (core._last_write - before)
+    assert 0.0 < core.applied[0] <= ramp + 1e-9 < 2.0
+    assert core.applied[1] == pytest.approx(-core.applied[0])
 
 
 def test_a_rig_at_rest_from_the_start_announces_nothing():

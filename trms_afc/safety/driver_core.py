@@ -270,6 +270,8 @@ class DriverCore:
         if self.rig_at_rest and was is None:
             return   # at rest from the start (a simulated rig): nothing to announce
         if self.rig_at_rest:
+            # The backend held 0 V whatever was written: ramp from there, not from the target.
+            self.shaper.stop()
             self.log('info', 'the beam is at rest at its zero: the motors follow commands', None)
         else:
             self.log('warn', 'angles zeroed: 0 V on both motors until the beam has been at rest '
