@@ -117,34 +117,21 @@ def test_reordered_and_old_joint_states_are_dropped(loop):
     assert controller.counters['old_joint_states'] == 1
 
 
-def test_a_driver_in_estop_or_fault_freezes_adaptation(loop):
+# ESTOP / FAULT; or a real rig holding 0 V after its zeroing until the beam has rested:
+# nothing to learn from while the motors do not get the commands.
+@pytest.mark.parametrize('key, frozen, active', [('state', 'FAULT', 'ACTIVE'),
+                                                 ('rig_at_rest', 'False', 'True')])
+def test_a_driver_in_estop_or_fault_or_not_at_rest_freezes_adaptation(loop, key, frozen,
+                                                                      active):
     controller, commands, _, h = loop
     diag = DiagnosticArray(status=[DiagnosticStatus(
-        hardware_id='trms_driver', values=[KeyValue(key='state', value='FAULT')])])
+        hardware_id='trms_driver', values=[KeyValue(key=key, value=frozen)])])
     controller._on_diagnostics(diag)
     controller._on_joint_state(joint_state(0.0, 0.0))
     controller._on_reference(joint_state(0.3, 0.3))
     assert h.spin_until(lambda: controller.counters['steps'] > 2)
     assert not any(a.adapting for a in controller.controller.axes)
-    diag.status[0].values[0].value = 'ACTIVE'
-    controller._on_diagnostics(diag)
-    steps = controller.counters['steps']
-    assert h.spin_until(lambda: controller.counters['steps'] > steps + 2)
-    assert all(a.adapting for a in controller.controller.axes)
-
-
-def test_a_rig_not_yet_at_rest_freezes_adaptation(loop):
-    # A real rig holds 0 V after its zeroing until the beam has rested: nothing to learn from.
-    controller, commands, _, h = loop
-    diag = DiagnosticArray(status=[DiagnosticStatus(
-        hardware_id='trms_driver', values=[KeyValue(key='state', value='ACTIVE'),
-                                           KeyValue(key='rig_at_rest', value='False')])])
-    controller._on_diagnostics(diag)
-    controller._on_joint_state(joint_state(0.0, 0.0))
-    controller._on_reference(joint_state(0.3, 0.3))
-    assert h.spin_until(lambda: controller.counters['steps'] > 2)
-    assert not any(a.adapting for a in controller.controller.axes)
-    diag.status[0].values[1].value = 'True'
+    diag.status[0].values[0].value = active
     controller._on_diagnostics(diag)
     steps = controller.counters['steps']
     assert h.spin_until(lambda: controller.counters['steps'] > steps + 2)
