@@ -56,21 +56,25 @@ class NoiseStream:
 
     They are drawn ``NOISE_BLOCK`` draws at a time; a numpy Generator gives the same stream
     whatever the block size, so this only saves the per-call cost. ``next()`` returns a list of
-    ``width`` floats (one generator) or an array (width, N) (lanes).
+    ``width`` floats (one generator) or an array (width, N) (lanes); ``take(count)`` an array.
     """
 
     def __init__(self, generators, lanes, width: int):
         self._generators = generators
         self._lanes = lanes
         self._width = width
-        self._block = []
+        self._block = np.empty((0, width))
+        self._rows = None   # the block as lists of floats, built at the first next() of it
         self._next = 0
 
     def next(self):
         """Return the next draw."""
         if self._next >= len(self._block):
             self._refill()
-        row = self._block[self._next]
+        if self._rows is None:
+            # One rig's draw a tick (the ROS driver): indexing a list beats an array row.
+            self._rows = self._block.tolist() if self._lanes is None else self._block
+        row = self._rows[self._next]
         self._next += 1
         return row
 
@@ -81,7 +85,7 @@ class NoiseStream:
             if self._next >= len(self._block):
                 self._refill()
             n = min(count, len(self._block) - self._next)
-            part = np.asarray(self._block[self._next:self._next + n], dtype=float)
+            part = self._block[self._next:self._next + n]
             parts.append(part[..., None] if self._lanes is None else part)
             self._next += n
             count -= n
@@ -92,8 +96,9 @@ class NoiseStream:
     def _refill(self) -> None:
         shape = (NOISE_BLOCK, self._width)
         if self._lanes is None:
-            self._block = self._generators[0].standard_normal(shape).tolist()
+            self._block = self._generators[0].standard_normal(shape)
         else:
             self._block = np.stack([g.standard_normal(shape) for g in self._generators],
                                    axis=-1)
+        self._rows = None
         self._next = 0
