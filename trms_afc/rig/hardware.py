@@ -132,14 +132,11 @@ class RestCheck:
     """
     Whether the beam has stayed at the zero pose long enough to trust the zero.
 
-    ``start(t)`` at a zeroing; then ``update(offsets, t)`` per sample, with both angles'
-    distance from the zero [rad] at device time ``t`` [s], returns ``MOVED`` (take the zero
-    again here: the wait starts anew), ``WAITING`` or ``AT_REST`` (from then on, for good).
+    ``start(t)`` at a zeroing; then ``moved(offsets, t)`` per sample, with both angles'
+    distance from the zero [rad] at device time ``t`` [s], tells whether to take the zero
+    again here (the wait starts anew). ``at_rest`` turns True after ``rest_time`` without a
+    move, and stays so until the next ``start``.
     """
-
-    WAITING = 'waiting'
-    MOVED = 'moved'
-    AT_REST = 'at rest'
 
     def __init__(self, rest_time: float, tolerance: float):
         self.rest_time = rest_time
@@ -152,20 +149,18 @@ class RestCheck:
         self.since = t
         self.at_rest = self.rest_time <= 0.0
 
-    def update(self, offsets: Tuple[float, float], t: float) -> str:
-        """Judge one sample; see the class docstring."""
+    def moved(self, offsets: Tuple[float, float], t: float) -> bool:
+        """Judge one sample; return whether the zero must be taken again here."""
         if self.at_rest:
-            return self.AT_REST
+            return False
         if self.since is None:
             self.since = t
         if not max(abs(a) for a in offsets) <= self.tolerance:
             self.restarts += 1
             self.since = t
-            return self.MOVED
-        if t - self.since >= self.rest_time:
-            self.at_rest = True
-            return self.AT_REST
-        return self.WAITING
+            return True
+        self.at_rest = t - self.since >= self.rest_time
+        return False
 
 
 class HardwareBackend:
@@ -336,7 +331,7 @@ class HardwareBackend:
     def status(self) -> Dict[str, object]:
         """Return the counters (``backends.STATUS_KEYS`` and this backend's extras)."""
         return dict(self.counters, armed=self.armed, disarmed_because=self.disarmed_because,
-                    at_rest=self.rest.at_rest, rest_restarts=self.rest.restarts)
+                    at_rest=self.at_rest, rest_restarts=self.rest.restarts)
 
     def set_sensing(self, params: SensingParams) -> None:
         """Use the new rate filter cutoff (the other sensing fields model a simulated rig)."""
@@ -404,12 +399,12 @@ class HardwareBackend:
 
     def _moved_from_zero(self, angles: Tuple[float, float], s: RawSample) -> bool:
         """Feed the rest check; on a move take this sample as the zero, return True."""
-        if self.rest.at_rest:
+        if self.rest.at_rest:   # the one check a read pays once the beam was at rest
             return False
         h = self.hardware
         offsets = (angles[0] - h.pitch_zero, angles[1] - h.yaw_zero)
         t = s.device_time if s.device_time is not None else s.stamp
-        if self.rest.update(offsets, t) != RestCheck.MOVED:
+        if not self.rest.moved(offsets, t):
             return False
         for decoder in self._decoders:
             decoder.reset()

@@ -232,8 +232,7 @@ class DriverCore:
         """
         with self.lock:
             self.loop.restart(time.monotonic() if now is None else now)
-            if self.backend.at_rest is not self.rig_at_rest:
-                self._rest_changed()
+            self._follow_rest()
 
     def tick(self, now: float = None) -> Optional[Reading]:
         """
@@ -250,8 +249,7 @@ class DriverCore:
             self.counters['late_ticks'] = self.loop.late_ticks
             self.backend.advance(elapsed)
             reading = self.backend.read()
-            if self.backend.at_rest is not self.rig_at_rest:
-                self._rest_changed()
+            self._follow_rest()
             self.sample = rules.SensorSample.of(reading)
             if self.safety.state is not DriverState.FAULT:
                 reason = self.faults.check(self.sample, self.applied, now)
@@ -264,8 +262,10 @@ class DriverCore:
                 return None
             return reading
 
-    def _rest_changed(self) -> None:
-        """Tell whether a real rig holds 0 V until its beam has rested at the new zero."""
+    def _follow_rest(self) -> None:
+        """Announce each change of whether a real rig holds 0 V until its beam has rested."""
+        if self.backend.at_rest is self.rig_at_rest:
+            return
         was, self.rig_at_rest = self.rig_at_rest, self.backend.at_rest
         if self.rig_at_rest and was is None:
             return   # at rest from the start (a simulated rig): nothing to announce
