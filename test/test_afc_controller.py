@@ -197,6 +197,20 @@ def test_the_controller_saturates_at_the_driver_s_voltage_limit(loop):
     assert all(axis.u_limit == driver_limit for axis in controller.controller.axes)
 
 
+@pytest.mark.parametrize('bad', ['abc', 'nan', '-1', '0'])
+def test_a_malformed_driver_limit_is_ignored_and_counted(loop, bad):
+    controller = loop[0]
+    before = controller.u_limit
+    status = DiagnosticStatus(hardware_id='trms_driver', values=[
+        KeyValue(key='state', value='ESTOP'), KeyValue(key='u_limit', value=bad)])
+    controller._on_diagnostics(DiagnosticArray(status=[status]))
+    assert controller.u_limit == before
+    assert all(axis.u_limit == before for axis in controller.controller.axes)
+    assert controller.counters['malformed_diagnostics'] == 1
+    assert controller.counters['callback_errors'] == 0
+    assert controller.driver_state == 'ESTOP'     # the rest of the report still counts
+
+
 def feed(h, rate_hz):
     """Publish joint states and a reference from the probe at ``rate_hz``."""
     joints = h.probe.create_publisher(JointState, 'joint_states', 10)

@@ -4,6 +4,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
+import pytest
 
 from trms_afc.ros import messages
 from trms_afc.schema import interfaces
@@ -27,13 +28,27 @@ def test_write_joint_state_overwrites_the_message_in_place():
     assert why == '' and parsed['yaw'] == (2.0, 4.0, 0.5)
 
 
-def test_the_driver_s_rig_at_rest_is_read_from_its_own_status_only():
-    def status(node, **values):
-        return DiagnosticStatus(hardware_id=node, values=[KeyValue(key=k, value=v)
-                                                          for k, v in values.items()])
-    read = messages.driver_rig_at_rest
+def status(node, **values):
+    return DiagnosticStatus(hardware_id=node, values=[KeyValue(key=k, value=v)
+                                                      for k, v in values.items()])
+
+
+def test_the_driver_s_report_is_read_from_its_own_status_only():
+    read = messages.driver_report
     assert read(DiagnosticArray(status=[status('afc_controller', rig_at_rest='False')])) is None
-    assert read(DiagnosticArray(status=[status('trms_driver', state='ACTIVE')])) is None
-    assert read(DiagnosticArray(status=[status('trms_driver', rig_at_rest='False')])) is False
-    assert read(DiagnosticArray(status=[status('afc_controller'),
-                                        status('trms_driver', rig_at_rest='True')])) is True
+    report = read(DiagnosticArray(status=[status('trms_driver', state='ACTIVE')]))
+    assert report == messages.DriverReport(state='ACTIVE')
+    assert read(DiagnosticArray(
+        status=[status('trms_driver', rig_at_rest='False')])).rig_at_rest is False
+    report = read(DiagnosticArray(status=[status('afc_controller', rig_at_rest='False'),
+                                          status('trms_driver', rig_at_rest='True',
+                                                 u_limit='2.5')]))
+    assert report.rig_at_rest is True and report.u_limit == 2.5 and report.malformed == ()
+
+
+@pytest.mark.parametrize('bad', ['', 'volts', 'inf', 'nan', '0', '-2.5'])
+def test_a_driver_limit_that_is_not_a_positive_voltage_is_reported_malformed(bad):
+    report = messages.driver_report(DiagnosticArray(
+        status=[status('trms_driver', state='FAULT', u_limit=bad)]))
+    assert report.u_limit is None and report.malformed == ('u_limit',)
+    assert report.state == 'FAULT'

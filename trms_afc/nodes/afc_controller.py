@@ -114,7 +114,8 @@ class AfcController(Node):
                          'stale_episodes': 0, 'stale_episodes_self_stalled': 0,
                          'stalled_ticks': 0, 'dropped_joint_states': 0,
                          'reordered_joint_states': 0, 'old_joint_states': 0,
-                         'dropped_references': 0, 'non_finite_commands': 0,
+                         'dropped_references': 0, 'malformed_diagnostics': 0,
+                         'non_finite_commands': 0,
                          'callback_errors': 0}
         self.measurement = None   # {axis: (angle, rate, acc)} of the last valid joint state
         self.measurement_time = None   # its arrival (time.monotonic()) [s]
@@ -231,21 +232,22 @@ class AfcController(Node):
             self.reference = axes
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        at_rest = messages.driver_rig_at_rest(msg)
-        if at_rest is not None:
-            self.rig_at_rest = at_rest
-        for status in msg.status:
-            if status.hardware_id == interfaces.DRIVER:
-                for kv in status.values:
-                    if kv.key == 'state':
-                        self.driver_state = kv.value
-                    elif kv.key == 'u_limit':
-                        self._follow_u_limit(float(kv.value))
+        report = messages.driver_report(msg)
+        if report is None:
+            return
+        if report.malformed:
+            self._count_drop('malformed_diagnostics',
+                             f"ignored the driver's {', '.join(report.malformed)}")
+        if report.rig_at_rest is not None:
+            self.rig_at_rest = report.rig_at_rest
+        if report.state is not None:
+            self.driver_state = report.state
+        if report.u_limit is not None:
+            self._follow_u_limit(report.u_limit)
 
     def _follow_u_limit(self, driver_limit: float) -> None:
         """Saturate at the driver's voltage limit: the two can never silently differ."""
-        if math.isfinite(driver_limit) and driver_limit > 0.0 \
-                and driver_limit != self.u_limit:
+        if driver_limit != self.u_limit:
             self.get_logger().warn(
                 f"u_limit {self.u_limit:g} V differs from the driver's {driver_limit:g} V: "
                 "saturating at the driver's")

@@ -105,7 +105,8 @@ class ReferenceGenerator(Node):
             (pitch[1], yaw[1]), (pitch[2], yaw[2])))
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        at_rest = messages.driver_rig_at_rest(msg)
+        report = messages.driver_report(msg)
+        at_rest = None if report is None else report.rig_at_rest
         if at_rest is None:
             return
         if not at_rest and not self.rig_waiting:

@@ -95,13 +95,12 @@ class TrmsMonitor(Node):
             self._store('disturbance', w_pitch=msg.data[0], w_yaw=msg.data[1])
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        for status in msg.status:
-            if status.hardware_id == interfaces.CONTROLLER:
-                values = {kv.key: kv.value for kv in status.values}
-                self.controller_kind = values.get('controller', self.controller_kind)
-        at_rest = messages.driver_rig_at_rest(msg)
-        if at_rest is not None:
-            self.rig_waiting = not at_rest
+        controller = messages.status_values(msg, interfaces.CONTROLLER)
+        if controller is not None:
+            self.controller_kind = controller.get('controller', self.controller_kind)
+        report = messages.driver_report(msg)
+        if report is not None and report.rig_at_rest is not None:
+            self.rig_waiting = not report.rig_at_rest
 
     def ready(self) -> bool:
         """Tell whether the loop is closed: angles, references, commands flow, rig at rest."""

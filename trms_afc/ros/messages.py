@@ -6,9 +6,13 @@ module only maps them to ``QoSProfile`` objects and converts messages to and fro
 values, so that every node builds and checks messages the same way.
 """
 
+from dataclasses import dataclass
+import math
+from typing import Dict
 from typing import Mapping
 from typing import Optional
 from typing import Sequence
+from typing import Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -109,11 +113,39 @@ def diagnostics(node, stamp, values: Mapping[str, object], message: str = 'ok',
     return msg
 
 
-def driver_rig_at_rest(msg: DiagnosticArray) -> Optional[bool]:
-    """Return the driver's ``rig_at_rest`` in ``msg`` (None: not the driver's, or absent)."""
+def status_values(msg: DiagnosticArray, hardware_id: str) -> Optional[Dict[str, str]]:
+    """Return the key/values of ``hardware_id``'s status in ``msg`` (None: it has none)."""
     for status in msg.status:
-        if status.hardware_id == interfaces.DRIVER:
-            for kv in status.values:
-                if kv.key == 'rig_at_rest':
-                    return kv.value != 'False'
+        if status.hardware_id == hardware_id:
+            return {kv.key: kv.value for kv in status.values}
     return None
+
+
+@dataclass(frozen=True)
+class DriverReport:
+    """What the driver's ``diagnostics`` say that other nodes follow (None: not said)."""
+
+    state: Optional[str] = None         # rules.DriverState value: ACTIVE, ESTOP, FAULT
+    u_limit: Optional[float] = None     # [V] its voltage limit
+    rig_at_rest: Optional[bool] = None  # False while a real rig waits for the beam at rest
+    malformed: Tuple[str, ...] = ()     # keys whose value could not be read (ignored)
+
+
+def driver_report(msg: DiagnosticArray) -> Optional[DriverReport]:
+    """Return the driver's report in ``msg`` (None: the message is not the driver's)."""
+    values = status_values(msg, interfaces.DRIVER)
+    if values is None:
+        return None
+    u_limit = values.get('u_limit')
+    malformed = ()
+    if u_limit is not None:
+        try:
+            u_limit = float(u_limit)
+        except ValueError:
+            u_limit = None
+        if u_limit is None or not (math.isfinite(u_limit) and u_limit > 0.0):
+            u_limit, malformed = None, ('u_limit',)
+    rig_at_rest = values.get('rig_at_rest')
+    return DriverReport(state=values.get('state'), u_limit=u_limit,
+                        rig_at_rest=None if rig_at_rest is None else rig_at_rest != 'False',
+                        malformed=malformed)
