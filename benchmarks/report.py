@@ -28,14 +28,16 @@ LIMITS = {
         'python-control calls the plant through Python at every solver evaluation. The ratio '
         'moves with the speed of this virtual machine between the two timings.'),
     'batch': (
-        'The batch is one compiled kernel over the lanes (simulation.loop.run_steps): a lane '
-        'costs about 160 ns per 1 ms RK4 plant step (4 derivatives, each with a sin and a '
-        'cos; the tanh of Coulomb friction only in presets that have it) and about 500 ns '
-        'per axis per 2 ms AFC step (10 exp, a tanh, 50 multiply-adds over Theta), so about '
-        '0.7 us per simulated ms of a lane: about 1 300x on one core. 20 000x would need 50 '
-        'ns per lane and simulated ms, a third of the RK4 step alone; only SIMD over lanes '
-        '(fastmath, whose results would no longer equal the one-rig path) or more cores '
-        'would move it.'),
+        'The batch is one compiled loop over the lanes (simulation.loop.run_steps), scalar '
+        'code per lane: about 0.3 us per 1 ms RK4 plant step (4 derivatives, a sincos in '
+        'each; the open-loop row) and 0.6-0.9 us per lane and simulated ms in all with the '
+        'AFC (10 exp, a tanh and a pow per axis step), flat from 10 to 1000 lanes, so '
+        'arithmetic, not memory (python -m benchmarks.lane_cost). The numpy code before the '
+        "kernels ran the lanes as arrays through numpy's SIMD exp, sin and cos, and was "
+        'faster on one core (README, Benchmarks: before and after). 20 000x would need 50 '
+        'ns per lane and simulated ms; only SIMD over the lanes inside the kernel (a vector '
+        'math library, whose results would no longer equal the one-rig path and the '
+        'interpreted source bit for bit) or more cores would move it.'),
     'ros': (
         'The bare-rclpy floor measured in the same run is itself below the periods goal at '
         'every rate (its timer column in the floor table): on this 2-core machine, rclpy '

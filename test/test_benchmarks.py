@@ -18,7 +18,9 @@ REPO = Path(__file__).resolve().parent.parent
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from benchmarks import ros_loop  # noqa: E402  (after the path fix-up above)
+from benchmarks import compare  # noqa: E402  (after the path fix-up above)
+from benchmarks import lane_cost  # noqa: E402
+from benchmarks import ros_loop  # noqa: E402
 from benchmarks import run as bench_run  # noqa: E402
 
 
@@ -159,3 +161,35 @@ def test_ros_loop_measures_one_configuration(capsys):
     with pytest.raises(SystemExit):
         ros_loop.main(['--set', 'rate_hz=5'])     # not a setting the benchmark knows
     assert 'one of' in capsys.readouterr().err
+
+
+def test_lane_cost_times_the_compiled_loop_by_lane_count(capsys):
+    assert lane_cost.main(['--lanes', '1,3', '--duration', '0.2']) == 0
+    out = capsys.readouterr().out
+    assert '| AFC | 3 |' in out and '| PID | 1 |' in out
+    result = lane_cost.run((2,), 0.2, ('pid',))
+    (row,) = result['rows']
+    assert row['lanes'] == 2 and row['controller'] == 'pid'
+    # The compiled loop is a part of the batch's time, never more.
+    assert 0.0 < row['kernel_ns_per_lane_ms'] <= row['ns_per_lane_ms']
+    with pytest.raises(SystemExit):
+        lane_cost.main(['--lanes', '0'])
+    assert 'every count must be >= 1' in capsys.readouterr().err
+
+
+def test_compare_lines_up_the_figures_both_runs_have(quick_results, tmp_path, capsys):
+    doc = quick_results[0]
+    older = json.loads(json.dumps(doc))
+    del older['startup']                            # an older suite had no start-up part
+    older['control_step']['rows']['afc']['median'] *= 10.0
+    older['ros_loop']['rows'] = []                  # and no ROS rows either, say
+    text = compare.table(older, doc)
+    assert '| AFC step, both axes, median | us |' in text
+    row = next(line for line in text.splitlines() if line.startswith('| AFC step, both'))
+    assert row.endswith('| 0.10 (better) |')
+    assert 'latency' not in text                    # left out: the older run lacks them
+    (tmp_path / 'a.json').write_text(json.dumps(older))
+    (tmp_path / 'b.json').write_text('{"no": "meta"}')
+    with pytest.raises(SystemExit):
+        compare.main([str(tmp_path / 'a.json'), str(tmp_path / 'b.json')])
+    assert 'not a benchmarks.run results.json' in capsys.readouterr().err
