@@ -1,10 +1,14 @@
 """The message conversions shared by the nodes (``trms_afc.ros.messages``)."""
 
+import time
+
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
 import pytest
+import rclpy
+from std_msgs.msg import Float64MultiArray
 
 from trms_afc.ros import messages
 from trms_afc.schema import interfaces
@@ -52,3 +56,28 @@ def test_a_driver_limit_that_is_not_a_positive_voltage_is_reported_malformed(bad
         status=[status('trms_driver', state='FAULT', u_limit=bad)]))
     assert report.u_limit is None and report.malformed == ('u_limit',)
     assert report.state == 'FAULT'
+
+
+def test_a_polled_subscription_follows_its_owner_s_remaps_and_hands_over_in_order(harness):
+    owner = harness.add(rclpy.create_node(
+        'owner', context=harness.context, namespace=harness.namespace,
+        cli_args=['--ros-args', '-r', 'owner:cmd:=cmd_remapped']))
+    got = []
+    helper, sub = messages.polled_subscription(owner, Float64MultiArray, 'cmd', got.append)
+    assert helper.get_name() == '_owner_polled'
+    assert helper.get_namespace() == owner.get_namespace()
+    assert sub.topic_name == f'{owner.get_namespace()}/cmd_remapped'   # the owner's remap
+    pub = owner.create_publisher(Float64MultiArray, sub.topic_name, 10)
+    deadline = time.monotonic() + 5.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    for k in range(messages.POLLED_DEPTH + 3):
+        pub.publish(Float64MultiArray(data=[float(k)]))
+    time.sleep(0.2)
+    taken = messages.take_queued(sub)
+    # At most one queue's worth per call, oldest first; KEEP_LAST kept the newest.
+    assert taken == len(got) == messages.POLLED_DEPTH
+    values = [m.data[0] for m in got]
+    assert values == sorted(values) and values[-1] == messages.POLLED_DEPTH + 2
+    assert messages.take_queued(sub) == 0
+    helper.destroy_node()

@@ -165,6 +165,28 @@ def test_a_late_tick_is_caught_up_and_a_stall_capped(harness):
     assert driver.backend.time - t0 < 0.05 + 0.1 + 0.01
 
 
+def test_the_loop_takes_voltage_commands_itself_not_the_executor(harness):
+    # Ticks by hand, and the executor never spins the driver after the command is sent.
+    driver = harness.add(TrmsDriver(run_loop=False, context=harness.context,
+                                    namespace=harness.namespace))
+    pub = harness.probe.create_publisher(Float64MultiArray, 'voltage_command', 10)
+    assert harness.spin_until(lambda: pub.get_subscription_count() >= 1)
+    assert driver.core.counters['commands'] == 0
+    for volts in ([0.5, 0.1], [0.7, -0.2], [0.9, -0.3]):
+        pub.publish(Float64MultiArray(data=volts))
+    deadline = time.monotonic() + 5.0
+    while driver.core.counters['commands'] < 3 and time.monotonic() < deadline:
+        driver._on_tick()
+        time.sleep(0.01)
+    # All three handled in order, the newest is the target: nothing lost or reordered.
+    assert driver.core.counters['commands'] == 3
+    assert driver.core.target == (0.9, -0.3)
+    assert driver.core.counters['superseded_commands'] >= 1
+    # The subscriber is the hidden helper node, under the driver's namespace.
+    names = dict(driver.get_node_names_and_namespaces())
+    assert names.get('_trms_driver_polled') == driver.get_namespace()
+
+
 def test_command_timeout_zeroes_the_motors_once_and_recovers(rig):
     driver = rig[0]
     driver._on_voltage_command(Float64MultiArray(data=[1.0, 1.0]))

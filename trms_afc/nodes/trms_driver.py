@@ -73,7 +73,11 @@ class TrmsDriver(Node):
         self.guard = CallbackGuard(self, self.core.fail, on_shutdown=self.core.stop_motors,
                                    skipped=self._stopping)
         g = self.guard.wrap
-        self._command_sub = messages.create_subscription(
+        # The rig loop takes voltage_command itself at each tick (``_on_tick``): a callback a
+        # command would keep the executor's Python, and with it the GIL, busy at the loop's
+        # rate, and delay the loop thread (1 kHz, single executor: 61 % of the periods
+        # within +/-0.5 ms that way, 91 % polled; README, Benchmarks).
+        self._command_node, self._command_sub = messages.polled_subscription(
             self, Float64MultiArray, 'voltage_command', g(self._on_voltage_command))
         messages.create_subscription(self, Bool, 'estop', g(self._on_estop_msg))
         self.create_service(SetBool, '~/estop', g(self._on_estop))
@@ -123,6 +127,7 @@ class TrmsDriver(Node):
         # Stamped when the tick starts, i.e. when the rig is read, not when the publish
         # happens after the write: an identification needs the sample's own time.
         stamp_ns = self.get_clock().now().nanoseconds
+        messages.take_queued(self._command_sub)
         reading = self.core.tick(now)
         if reading is not None:
             # effort: the voltages written to the rig this tick, after every safety rule.
@@ -195,6 +200,8 @@ class TrmsDriver(Node):
                 rclpy.logging.get_logger(self.get_logger().name).info(
                     f'backend stopped at 0 V (monotonic {stopped_at:.6f} s); state '
                     f'{self.core.safety.state.value}; counters {self.core.counters}')
+        if getattr(self, '_command_node', None) is not None:
+            self._command_node.destroy_node()     # the loop, its only reader, has stopped
         super().destroy_node()
 
 

@@ -17,6 +17,7 @@ from typing import Tuple
 from diagnostic_msgs.msg import DiagnosticArray
 from diagnostic_msgs.msg import DiagnosticStatus
 from diagnostic_msgs.msg import KeyValue
+from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import HistoryPolicy
 from rclpy.qos import QoSProfile
@@ -49,6 +50,42 @@ def create_publisher(node, msg_type, name: str):
 def create_subscription(node, msg_type, name: str, callback):
     """Create a subscription with the package's one subscription QoS."""
     return node.create_subscription(msg_type, name, callback, SUBSCRIPTION_QOS)
+
+
+# A polled subscription holds what arrived between two polls, so that each is handled (and
+# counted) as a callback would have been; best effort and volatile as SUBSCRIPTION_QOS.
+POLLED_DEPTH = 10
+POLLED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=POLLED_DEPTH,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+
+
+def polled_subscription(owner, msg_type, name: str, callback):
+    """
+    Subscribe ``owner``'s ``name`` (its remaps applied) on a helper node no executor spins.
+
+    Return (helper node, subscription). ``take_queued`` hands its messages to ``callback``
+    where the owner polls it; the executor never wakes for them. The helper is named after
+    the owner with a leading underscore and ``_polled``, which hides it from node lists.
+    """
+    helper = Node(f'_{owner.get_name()}_polled', context=owner.context,
+                  namespace=owner.get_namespace(), use_global_arguments=False,
+                  start_parameter_services=False, enable_rosout=False)
+    return helper, helper.create_subscription(msg_type, owner.resolve_topic_name(name),
+                                              callback, POLLED_QOS)
+
+
+def take_queued(subscription) -> int:
+    """Hand every message queued on ``subscription`` to its callback, oldest first; count."""
+    taken = 0
+    while taken < POLLED_DEPTH:
+        with subscription.handle:
+            got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        if got is None:
+            break
+        subscription.callback(got[0])
+        taken += 1
+    return taken
 
 
 def joint_state(stamp, position: Sequence[float], velocity: Sequence[float],
