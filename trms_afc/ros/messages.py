@@ -54,7 +54,7 @@ def create_subscription(node, msg_type, name: str, callback):
 
 # A polled subscription holds what arrived between two polls, so that each is handled (and
 # counted) as a callback would have been; best effort and volatile as SUBSCRIPTION_QOS.
-POLLED_DEPTH = 10
+POLLED_DEPTH = interfaces.POLLED_DEPTH
 POLLED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=POLLED_DEPTH,
                         reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)

@@ -19,6 +19,9 @@ QoS. Two publisher profiles are used:
 Every subscription in the package is BEST_EFFORT, VOLATILE, KEEP_LAST depth 1, which is
 compatible with both publisher profiles (a best-effort reader matches any writer), so nodes
 can be recombined or replaced by a reliable publisher (e.g. a ``ros2 topic pub``) freely.
+The exception, ``POLLED``: the driver's rig loop takes ``voltage_command`` itself at each
+tick, not through the executor, so that subscription holds ``POLLED_DEPTH`` messages (what
+arrives between two ticks, each handled and counted as a callback would be).
 Third-party readers of the ``stream`` topics must be best effort (``ros2 topic echo``
 adapts to the publisher by itself).
 """
@@ -45,6 +48,16 @@ QOS_DESCRIPTIONS = {
     RELIABLE: 'reliable, depth 10',
 }
 SUBSCRIPTION_QOS_DESCRIPTION = 'best effort, depth 1'
+POLLED_DEPTH = 10
+POLLED = {(DRIVER, 'voltage_command')}    # (node, topic) subscriptions its own loop takes
+
+
+def subscription_qos_description(node: str, topic: str) -> str:
+    """Describe the QoS of ``node``'s subscription to ``topic``."""
+    if (node, topic) in POLLED:
+        return f'best effort, depth {POLLED_DEPTH}, taken by the rig loop at each tick'
+    return SUBSCRIPTION_QOS_DESCRIPTION
+
 
 # ~/state (std_msgs/Float64MultiArray): STATE_SLOTS values for pitch, then the same for yaw.
 STATE_SLOTS = 6

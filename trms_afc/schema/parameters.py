@@ -109,7 +109,7 @@ def render_markdown_table() -> str:
         for t in interfaces.TOPICS:
             if node in t.subscribers:
                 rows.append(f'| {node} | subscribes | `{t.name}` | {t.msg_type} | '
-                            f'{interfaces.SUBSCRIPTION_QOS_DESCRIPTION} | | '
+                            f'{interfaces.subscription_qos_description(node, t.name)} | | '
                             f'{_cell(t.description)} |')
         for s in interfaces.SERVICES:
             if s.node == node:
