@@ -47,7 +47,8 @@ LIMITS = {
         'floor plus that lead and one step (stepping on arrival, tick_mode arrival, removes '
         'the lead: its rows); the driver also runs the plant, the safety rules '
         'and its diagnostics, in a loop thread that the executor and the middleware '
-        'threads of its process can delay (loop_priority 10, SCHED_FIFO: its rows). The '
+        'threads of its process can delay (loop_priority 10, SCHED_FIFO: its rows; the loop '
+        'takes voltage_command itself, so the executor does not wake for each). The '
         'events executor is the better one here; composing the '
         'nodes in one process or C++ nodes would move the rest.'),
     'start-up': (
