@@ -94,6 +94,22 @@ def test_a_command_reaches_the_rig_at_the_next_tick_and_the_newest_wins():
     assert core.applied[0] == pytest.approx(min(2.0, slew * (core._last_write - first_write)))
 
 
+def test_the_deadline_runs_from_a_command_s_arrival_and_a_stale_one_is_dropped():
+    core, _ = _core()
+    core.tick(time.monotonic())
+    timeout = core.watchdog.timeout
+    now = time.monotonic()
+    assert core.command((1.0, 1.0), arrival=now - 0.5 * timeout)
+    assert core.watchdog.last_feed == pytest.approx(now - 0.5 * timeout)
+    # Older than command_timeout: neither the target nor the deadline moves.
+    assert not core.command((2.0, 2.0), arrival=time.monotonic() - 2.0 * timeout)
+    assert core.counters['stale_commands'] == 1 and core.target == (1.0, 1.0)
+    assert core.watchdog.last_feed == pytest.approx(now - 0.5 * timeout)
+    # An arrival in the future (a clock step) counts as now, never as later.
+    assert core.command((0.5, 0.5), arrival=time.monotonic() + 10.0)
+    assert core.watchdog.last_feed <= time.monotonic()
+
+
 def test_the_time_before_the_loop_begins_is_no_late_tick_and_no_stall():
     # The node builds the core, then opens the backend (seconds when kernels compile).
     for begin, late in ((False, 1), (True, 0)):

@@ -332,9 +332,9 @@ def test_row05_drops_bursts_reordered(harness):
     arrivals = []
     on_command = driver._on_voltage_command
 
-    def recorded(msg):
-        arrivals.append(time.monotonic())
-        on_command(msg)
+    def recorded(msg, arrival=None):
+        arrivals.append(time.monotonic() if arrival is None else arrival)
+        on_command(msg, arrival)
     driver._on_voltage_command = recorded
     driver._command_sub.callback = driver.guard.wrap(recorded)
     track = []

@@ -76,8 +76,11 @@ def test_a_polled_subscription_follows_its_owner_s_remaps_and_hands_over_in_orde
     time.sleep(0.2)
     taken = messages.take_queued(sub)
     # At most one queue's worth per call, oldest first; KEEP_LAST kept the newest.
-    assert taken == len(got) == messages.POLLED_DEPTH
-    values = [m.data[0] for m in got]
+    assert len(taken) == messages.POLLED_DEPTH and not got    # no callback ran by itself
+    values = [m.data[0] for m, _ in taken]
     assert values == sorted(values) and values[-1] == messages.POLLED_DEPTH + 2
-    assert messages.take_queued(sub) == 0
+    # Each with how long ago the middleware received it: the 0.2 s slept, not 0.
+    ages = [age for _, age in taken]
+    assert all(0.15 < age < 5.0 for age in ages)
+    assert messages.take_queued(sub) == []
     helper.destroy_node()

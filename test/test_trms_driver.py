@@ -187,6 +187,27 @@ def test_the_loop_takes_voltage_commands_itself_not_the_executor(harness):
     assert names.get('_trms_driver_polled') == driver.get_namespace()
 
 
+def test_commands_queued_while_the_loop_stalled_are_stale_not_fresh(harness):
+    # A stall longer than command_timeout: what came before it must not drive the motors.
+    driver = harness.add(TrmsDriver(run_loop=False, context=harness.context,
+                                    namespace=harness.namespace))
+    pub = harness.probe.create_publisher(Float64MultiArray, 'voltage_command', 10)
+    assert harness.spin_until(lambda: pub.get_subscription_count() >= 1)
+    pub.publish(Float64MultiArray(data=[1.0, 1.0]))
+    time.sleep(driver.core.watchdog.timeout + 0.1)      # the loop "stalled" this long
+    driver._on_tick()
+    assert driver.core.counters['stale_commands'] == 1
+    assert driver.core.counters['commands'] == 0 and driver.backend.u == (0.0, 0.0)
+    # A fresh one is taken as before, its deadline from its own arrival.
+    pub.publish(Float64MultiArray(data=[0.5, 0.5]))
+    deadline = time.monotonic() + 5.0
+    while driver.core.counters['commands'] < 1 and time.monotonic() < deadline:
+        driver._on_tick()
+        time.sleep(0.005)
+    assert driver.core.target == (0.5, 0.5)
+    assert driver.core.watchdog.last_feed <= time.monotonic()
+
+
 def test_command_timeout_zeroes_the_motors_once_and_recovers(rig):
     driver = rig[0]
     driver._on_voltage_command(Float64MultiArray(data=[1.0, 1.0]))

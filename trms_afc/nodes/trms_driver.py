@@ -127,7 +127,8 @@ class TrmsDriver(Node):
         # Stamped when the tick starts, i.e. when the rig is read, not when the publish
         # happens after the write: an identification needs the sample's own time.
         stamp_ns = self.get_clock().now().nanoseconds
-        messages.take_queued(self._command_sub)
+        for msg, age in messages.take_queued(self._command_sub):
+            self._command_sub.callback(msg, time.monotonic() - age)
         reading = self.core.tick(now)
         if reading is not None:
             # effort: the voltages written to the rig this tick, after every safety rule.
@@ -135,8 +136,8 @@ class TrmsDriver(Node):
                 self._joint_msg, stamp_ns, (reading.pitch, reading.yaw),
                 (reading.pitch_rate, reading.yaw_rate), self.core.applied))
 
-    def _on_voltage_command(self, msg: Float64MultiArray) -> None:
-        self.core.command(*interfaces.parse_voltage_command(msg.data))
+    def _on_voltage_command(self, msg: Float64MultiArray, arrival: float = None) -> None:
+        self.core.command(*interfaces.parse_voltage_command(msg.data), arrival=arrival)
 
     def _on_estop_msg(self, msg: Bool) -> None:
         self.core.estop_message(bool(msg.data))

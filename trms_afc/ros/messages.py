@@ -8,7 +8,9 @@ values, so that every node builds and checks messages the same way.
 
 from dataclasses import dataclass
 import math
+import time
 from typing import Dict
+from typing import List
 from typing import Mapping
 from typing import Optional
 from typing import Sequence
@@ -64,8 +66,8 @@ def polled_subscription(owner, msg_type, name: str, callback):
     """
     Subscribe ``owner``'s ``name`` (its remaps applied) on a helper node no executor spins.
 
-    Return (helper node, subscription). ``take_queued`` hands its messages to ``callback``
-    where the owner polls it; the executor never wakes for them. The helper is named after
+    Return (helper node, subscription). The owner takes its messages with ``take_queued``
+    and hands them to ``callback``; the executor never wakes for them. The helper is named after
     the owner with a leading underscore and ``_polled``, which hides it from node lists.
     """
     helper = Node(f'_{owner.get_name()}_polled', context=owner.context,
@@ -75,16 +77,22 @@ def polled_subscription(owner, msg_type, name: str, callback):
                                               callback, POLLED_QOS)
 
 
-def take_queued(subscription) -> int:
-    """Hand every message queued on ``subscription`` to its callback, oldest first; count."""
-    taken = 0
-    while taken < POLLED_DEPTH:
+def take_queued(subscription) -> List[Tuple[object, float]]:
+    """
+    Return the messages queued on ``subscription``, oldest first, each with its age [s].
+
+    The age is how long ago the middleware received it (its system-clock reception time;
+    0 when the middleware gives none). At most ``POLLED_DEPTH`` a call.
+    """
+    taken = []
+    while len(taken) < POLLED_DEPTH:
         with subscription.handle:
             got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
         if got is None:
             break
-        subscription.callback(got[0])
-        taken += 1
+        received_ns = got[1].get('received_timestamp') or 0
+        age = (time.time_ns() - received_ns) * 1e-9 if received_ns > 0 else 0.0
+        taken.append((got[0], max(0.0, age)))
     return taken
 
 

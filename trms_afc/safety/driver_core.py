@@ -54,7 +54,7 @@ LATE_FACTOR = 1.5          # a tick later than this many periods counts as late
 HALT_LOCK_TIMEOUT = 1.0    # [s]
 # superseded_commands: valid commands replaced by a newer one before a tick applied them.
 COUNTERS = ('ticks', 'late_ticks', 'commands', 'superseded_commands', 'dropped_commands',
-            'rejected_commands',
+            'rejected_commands', 'stale_commands',
             'clamped_commands', 'soft_limit_cuts', 'slew_limited', 'watchdog_trips',
             'watchdog_trips_self_stalled', 'watchdog_recoveries', 'stale_readings', 'faults',
             'estops', 'ignored_estop_releases', 'callback_errors')
@@ -278,13 +278,19 @@ class DriverCore:
                              'for hardware.rest_time', None)
         self.on_state_change()
 
-    def command(self, volts: Optional[Tuple[float, float]], reason: str = '') -> bool:
+    def command(self, volts: Optional[Tuple[float, float]], reason: str = '',
+                arrival: Optional[float] = None) -> bool:
         """
         Take a ``voltage_command`` parsed by ``schema.interfaces.parse_voltage_command``.
 
         ``volts`` None (with its ``reason``) is a malformed message: dropped and counted.
-        Return whether the command is now the target.
+        ``arrival`` [s, ``time.monotonic``] is when the message came (default: now); the
+        watchdog's deadline runs from it. One older than ``command_timeout`` (queued while
+        the loop stalled) is dropped and counted as stale: it cannot move the motors or
+        extend the deadline. Return whether the command is now the target.
         """
+        now = time.monotonic()
+        came = now if arrival is None else min(float(arrival), now)
         with self.lock:
             if volts is None:
                 self.counters['dropped_commands'] += 1
@@ -300,8 +306,14 @@ class DriverCore:
                 return False
             if self.halted:
                 return False
+            if now - came > self.watchdog.timeout:
+                self.counters['stale_commands'] += 1
+                self.log('warn', f'dropped a voltage_command {now - came:.3f} s old (over '
+                                 f'command_timeout {self.watchdog.timeout:g} s); '
+                                 f'{self.counters["stale_commands"]} so far', 'stale_commands')
+                return False
             self.target = volts
-            self.watchdog.feed(time.monotonic())
+            self.watchdog.feed(came)
             self.counters['commands'] += 1
             self.counters['superseded_commands'] += self._fresh_command
             self._fresh_command = True
