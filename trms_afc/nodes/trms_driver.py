@@ -75,8 +75,8 @@ class TrmsDriver(Node):
         g = self.guard.wrap
         # The rig loop takes voltage_command itself at each tick (``_on_tick``): a callback a
         # command would keep the executor's Python, and with it the GIL, busy at the loop's
-        # rate, and delay the loop thread (1 kHz, single executor: 61 % of the periods
-        # within +/-0.5 ms that way, 91 % polled; README, Benchmarks).
+        # rate, and delay the loop thread (1 kHz, single executor: 52.81 % of the periods
+        # within +/-0.5 ms that way, 85.04 % polled; README, Benchmarks).
         self._command_node, self._command_sub = messages.polled_subscription(
             self, Float64MultiArray, 'voltage_command', g(self._on_voltage_command))
         messages.create_subscription(self, Bool, 'estop', g(self._on_estop_msg))
