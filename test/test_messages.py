@@ -74,13 +74,16 @@ def test_a_polled_subscription_follows_its_owner_s_remaps_and_hands_over_in_orde
     for k in range(messages.POLLED_DEPTH + 3):
         pub.publish(Float64MultiArray(data=[float(k)]))
     time.sleep(0.2)
-    taken = messages.take_queued(sub)
+    assert not got                                  # no callback ran by itself
+    taken = []
+    count = messages.take_queued(sub, lambda msg, arrival: taken.append((msg, arrival)))
+    now = time.monotonic()
     # At most one queue's worth per call, oldest first; KEEP_LAST kept the newest.
-    assert len(taken) == messages.POLLED_DEPTH and not got    # no callback ran by itself
+    assert count == len(taken) == messages.POLLED_DEPTH and not got
     values = [m.data[0] for m, _ in taken]
     assert values == sorted(values) and values[-1] == messages.POLLED_DEPTH + 2
-    # Each with how long ago the middleware received it: the 0.2 s slept, not 0.
-    ages = [age for _, age in taken]
+    # Each with when the middleware received it: the 0.2 s slept ago, not now.
+    ages = [now - arrival for _, arrival in taken]
     assert all(0.15 < age < 5.0 for age in ages)
-    assert messages.take_queued(sub) == []
+    assert messages.take_queued(sub, lambda msg, arrival: taken.append(msg)) == 0
     helper.destroy_node()

@@ -127,8 +127,7 @@ class TrmsDriver(Node):
         # Stamped when the tick starts, i.e. when the rig is read, not when the publish
         # happens after the write: an identification needs the sample's own time.
         stamp_ns = self.get_clock().now().nanoseconds
-        for msg, age in messages.take_queued(self._command_sub):
-            self._command_sub.callback(msg, time.monotonic() - age)
+        messages.take_queued(self._command_sub, self._command_sub.callback)
         reading = self.core.tick(now)
         if reading is not None:
             # effort: the voltages written to the rig this tick, after every safety rule.

@@ -9,8 +9,8 @@ values, so that every node builds and checks messages the same way.
 from dataclasses import dataclass
 import math
 import time
+from typing import Callable
 from typing import Dict
-from typing import List
 from typing import Mapping
 from typing import Optional
 from typing import Sequence
@@ -77,22 +77,24 @@ def polled_subscription(owner, msg_type, name: str, callback):
                                               callback, POLLED_QOS)
 
 
-def take_queued(subscription) -> List[Tuple[object, float]]:
+def take_queued(subscription, on_message: Callable[[object, float], None]) -> int:
     """
-    Return the messages queued on ``subscription``, oldest first, each with its age [s].
+    Hand each message queued on ``subscription`` to ``on_message(msg, arrival)``; count them.
 
-    The age is how long ago the middleware received it (its system-clock reception time;
-    0 when the middleware gives none). At most ``POLLED_DEPTH`` a call.
+    Oldest first, at most ``POLLED_DEPTH`` a call; nothing is allocated when none is queued.
+    ``arrival`` [s, ``time.monotonic``] is when the middleware received it (its system-clock
+    reception time carried over to the steady clock; now when the middleware gives none).
     """
-    taken = []
-    while len(taken) < POLLED_DEPTH:
+    taken = 0
+    while taken < POLLED_DEPTH:
         with subscription.handle:
             got = subscription.handle.take_message(subscription.msg_type, subscription.raw)
         if got is None:
             break
         received_ns = got[1].get('received_timestamp') or 0
         age = (time.time_ns() - received_ns) * 1e-9 if received_ns > 0 else 0.0
-        taken.append((got[0], max(0.0, age)))
+        on_message(got[0], time.monotonic() - max(0.0, age))
+        taken += 1
     return taken
 
 
