@@ -41,16 +41,23 @@ def _batch(workers: int) -> Callable[[dict], Optional[float]]:
     return read
 
 
+def _ros_row(doc: dict, rate: float, executor: str) -> dict:
+    """Return the ROS row of ``rate`` and ``executor`` at the default settings ({}: none)."""
+    for row in doc.get('ros_loop', {}).get('rows', []):
+        if (row.get('rate_hz') == rate and row.get('executor') == executor
+                and not row.get('settings')):
+            return row
+    return {}
+
+
 def _ros(rate: float, executor: str, *keys) -> Callable[[dict], Optional[float]]:
+    return lambda doc: _get(_ros_row(doc, rate, executor), *keys)
+
+
+def _ros_busiest(rate: float, executor: str) -> Callable[[dict], Optional[float]]:
     def read(doc):
-        for row in doc.get('ros_loop', {}).get('rows', []):
-            if (row.get('rate_hz') == rate and row.get('executor') == executor
-                    and not row.get('settings')):
-                if keys == ('cpu_busiest',):
-                    cpu = row.get('cpu_percent') or {}
-                    return max(cpu.values()) if cpu else None
-                return _get(row, *keys)
-        return None
+        cpu = _ros_row(doc, rate, executor).get('cpu_percent') or {}
+        return max(cpu.values()) if cpu else None
     return read
 
 
@@ -100,7 +107,7 @@ def figures() -> List[Figure]:
                 (f'{name}: sensor-to-command latency p99', 'ms',
                  _ros(rate, executor, 'latency_ms', 'p99'), False),
                 (f'{name}: CPU of the busiest node', '% of a core',
-                 _ros(rate, executor, 'cpu_busiest'), False),
+                 _ros_busiest(rate, executor), False),
             ]
     for scenario in ('test4_step_wind', 'test4_sine_wind', 'test4_triangle_wind'):
         out.append((f'{scenario}: AFC/PID (raw reference)', '',
