@@ -11,12 +11,15 @@ import rclpy.duration
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
 from std_srvs.srv import Trigger
 
 from trms_afc.schema import interfaces
 from trms_afc.schema import controller_parameters
 from trms_afc.ros import messages
 from trms_afc.nodes.afc_controller import AfcController
+from trms_afc.nodes.reference_generator import ReferenceGenerator
+from trms_afc.nodes.trms_driver import TrmsDriver
 
 
 def joint_state(pitch, yaw, names=('pitch', 'yaw'), velocity=(), effort=()):
@@ -277,3 +280,25 @@ def test_a_phase_lead_beyond_half_a_period_is_rejected_with_the_reason(harness):
         assert not result.successful and result.reason, name
     assert controller.set_parameters([Parameter('phase_gain', value=0.0)])[0].successful
     assert controller.phase.gain == 0.0
+
+
+def test_renamed_nodes_still_find_each_other(harness):
+    # A node's role in interfaces.TOPICS, and the driver's report on diagnostics, go by the
+    # role, not the node's name, which `-r __node:=` changes (it used to raise at start).
+    def renamed(name):
+        return {'context': harness.context, 'namespace': harness.namespace,
+                'cli_args': ['--ros-args', '-r', f'__node:={name}']}
+    driver = harness.add(TrmsDriver(**renamed('rig_a')))
+    controller = harness.add(AfcController(**renamed('ctl_a')))
+    harness.add(ReferenceGenerator(**renamed('ref_a')))
+    reports = []
+    harness.probe.create_subscription(DiagnosticArray, 'diagnostics', reports.append,
+                                      messages.SUBSCRIPTION_QOS)
+    assert harness.spin_until(lambda: controller.counters['steps'] > 50, 10.0)
+    assert harness.spin_until(lambda: driver.core.counters['commands'] > 50, 5.0)
+    answer = harness.call(SetBool, 'rig_a/estop', SetBool.Request(data=True))
+    assert answer.success, answer.message
+    assert harness.spin_until(lambda: controller.driver_state == 'ESTOP', 5.0)
+    names = {(s.name, s.hardware_id) for msg in reports for s in msg.status}
+    assert (f'{harness.namespace}/rig_a', interfaces.DRIVER) in names
+    assert (f'{harness.namespace}/ctl_a', interfaces.CONTROLLER) in names

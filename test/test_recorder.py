@@ -71,7 +71,8 @@ def _messages(probe, i: int):
             [i + k / 7.0 for k in range(12)], interfaces.AFC_STATE_LABELS, rows=2),
         'wind_speed': Float64(data=3.8 + i / 3.0),
         'disturbance': messages.float_array((0.001 * i, -math.pi * i)),
-        'diagnostics': messages.diagnostics(probe, stamp, {'ticks': i, 'controller': 'afc'},
+        'diagnostics': messages.diagnostics(probe, 'probe', stamp,
+                                            {'ticks': i, 'controller': 'afc'},
                                             level=DiagnosticStatus.WARN),
         'estop': Bool(data=i % 3 == 0),     # a scalar topic: one CSV column, 0 / 1
     }

@@ -17,6 +17,7 @@ from std_srvs.srv import SetBool
 from std_srvs.srv import Trigger
 
 from trms_afc.schema import driver_parameters
+from trms_afc.schema import interfaces
 from trms_afc.ros import messages
 from trms_afc.rig.emulator import Emulator
 from trms_afc.ros.node_parameters import ParameterError
@@ -425,3 +426,19 @@ def test_a_dead_rig_loop_halts_the_driver_at_zero_volts(rig, thread_deaths):
     assert [type(err) for err in thread_deaths] == [SystemExit]
     driver._on_voltage_command(Float64MultiArray(data=[1.0, 1.0]))
     assert driver.backend.u == (0.0, 0.0) and not driver.running()
+
+
+def test_the_subscriptions_are_those_the_interface_table_documents(harness):
+    # interfaces.POLLED drives the README's QoS column: it must be what the driver does.
+    driver = harness.add(TrmsDriver(run_loop=False, context=harness.context,
+                                    namespace=harness.namespace))
+    ns = harness.namespace
+
+    def relative(subs):
+        return {s.topic_name[len(ns) + 1:]: s.qos_profile.depth for s in subs}
+    polled = {topic for node, topic in interfaces.POLLED if node == interfaces.DRIVER}
+    assert relative(driver._command_node.subscriptions) == dict.fromkeys(
+        polled, interfaces.POLLED_DEPTH)
+    spun = relative(driver.subscriptions)
+    expected = {t.name for t in interfaces.TOPICS if interfaces.DRIVER in t.subscribers}
+    assert set(spun) == expected - polled and set(spun.values()) == {1}

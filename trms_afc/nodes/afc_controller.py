@@ -132,10 +132,12 @@ class AfcController(Node):
         self.step_ages = AgeRing(AGE_RING)   # joint-state age of each step, read at 1 Hz
         self._command_msg = messages.float_array((0.0, 0.0))
         self._state_msgs = {}      # controller kind -> its ~/state message, layout built once
-        self._command_pub = messages.create_publisher(self, Float64MultiArray, 'voltage_command')
-        self._state_pub = messages.create_publisher(self, Float64MultiArray, '~/state')
-        self._diagnostics_pub = messages.create_publisher(
-            self, messages.DiagnosticArray, 'diagnostics')
+        role = interfaces.CONTROLLER
+        self._command_pub = messages.create_publisher(self, role, Float64MultiArray,
+                                                      'voltage_command')
+        self._state_pub = messages.create_publisher(self, role, Float64MultiArray, '~/state')
+        self._diagnostics_pub = messages.create_publisher(self, role, messages.DiagnosticArray,
+                                                          'diagnostics')
         self.guard = CallbackGuard(self, self._on_callback_error)
         g = self.guard.wrap
         self._joint_sub = messages.create_subscription(
@@ -345,7 +347,7 @@ class AfcController(Node):
                       adapting=all(a.adapting for a in self.controller.axes),
                       driver_state=self.driver_state, u_limit=f'{self.u_limit:g}')
         self._diagnostics_pub.publish(messages.diagnostics(
-            self, self.get_clock().now().to_msg(), values))
+            self, interfaces.CONTROLLER, self.get_clock().now().to_msg(), values))
 
     def _on_reset(self, request, response):
         self.controller.reset()

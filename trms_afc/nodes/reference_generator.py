@@ -56,7 +56,8 @@ class ReferenceGenerator(Node):
                                           argv=start_arguments(node_kwargs))
         # The publisher first: its discovery goes on while the first kernel call below
         # loads numba's numpy support and the cached kernels (0.15 s).
-        self._pub = messages.create_publisher(self, JointState, 'reference')
+        self._pub = messages.create_publisher(self, interfaces.REFERENCE, JointState,
+                                              'reference')
         self._msg = messages.joint_state(self.get_clock().now().to_msg(), (0.0, 0.0),
                                          (0.0, 0.0), (0.0, 0.0))
         self.axes = {}

@@ -62,14 +62,16 @@ class TrmsDriver(Node):
         self.core = DriverCore(self.backend, driver_parameters.driver_settings(p),
                                ThrottledLog(self.get_logger()),
                                on_state_change=self._publish_diagnostics)
-        self._joint_pub = messages.create_publisher(self, JointState, 'joint_states')
+        role = interfaces.DRIVER
+        self._joint_pub = messages.create_publisher(self, role, JointState, 'joint_states')
         # Written in place and published every tick (messages.write_joint_state).
         self._joint_msg = messages.joint_state(self.get_clock().now().to_msg(), (0.0, 0.0),
                                                (0.0, 0.0), (0.0, 0.0))
-        self._wind_pub = messages.create_publisher(self, Float64, 'wind_speed')
-        self._disturbance_pub = messages.create_publisher(self, Float64MultiArray, 'disturbance')
-        self._diagnostics_pub = messages.create_publisher(
-            self, messages.DiagnosticArray, 'diagnostics')
+        self._wind_pub = messages.create_publisher(self, role, Float64, 'wind_speed')
+        self._disturbance_pub = messages.create_publisher(self, role, Float64MultiArray,
+                                                          'disturbance')
+        self._diagnostics_pub = messages.create_publisher(self, role, messages.DiagnosticArray,
+                                                          'diagnostics')
         self.guard = CallbackGuard(self, self.core.fail, on_shutdown=self.core.stop_motors,
                                    skipped=self._stopping)
         g = self.guard.wrap
@@ -174,7 +176,7 @@ class TrmsDriver(Node):
     def _publish_diagnostics(self) -> None:
         state, message = self.core.state_message()
         self._diagnostics_pub.publish(messages.diagnostics(
-            self, self.get_clock().now().to_msg(),
+            self, interfaces.DRIVER, self.get_clock().now().to_msg(),
             self.core.diagnostics_values(time.monotonic(), self.rig_loop.skipped,
                                          self.rig_loop.scheduling),
             message=message, level=LEVELS[state]))

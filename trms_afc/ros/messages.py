@@ -43,9 +43,14 @@ SUBSCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                               durability=DurabilityPolicy.VOLATILE)
 
 
-def create_publisher(node, msg_type, name: str):
-    """Create the publisher of topic ``name`` with its QoS from ``interfaces.TOPICS``."""
-    spec = interfaces.topic(name, node.get_name())
+def create_publisher(node, role: str, msg_type, name: str):
+    """
+    Create ``node``'s publisher of ``name`` with its QoS from ``interfaces.TOPICS``.
+
+    ``role`` is the node's entry there (``interfaces.DRIVER``...), not its name, which a
+    ``__node:=`` remap changes.
+    """
+    spec = interfaces.topic(name, role)
     return node.create_publisher(msg_type, name, PUBLISHER_QOS[spec.qos])
 
 
@@ -148,11 +153,17 @@ def float_array(values: Sequence[float], labels: Sequence[str] = (),
     return msg
 
 
-def diagnostics(node, stamp, values: Mapping[str, object], message: str = 'ok',
+def diagnostics(node, role: str, stamp, values: Mapping[str, object], message: str = 'ok',
                 level: bytes = DiagnosticStatus.OK) -> DiagnosticArray:
-    """Build one DiagnosticStatus named after ``node`` with ``values`` as key/values."""
+    """
+    Build one DiagnosticStatus of ``node`` with ``values`` as key/values.
+
+    Its name is the node's full name; its ``hardware_id`` is the node's ``role``
+    (``interfaces.DRIVER``...), by which the other nodes find the driver's report
+    (``driver_report``) whatever the node was renamed to.
+    """
     status = DiagnosticStatus(level=level, name=node.get_fully_qualified_name(),
-                              message=message, hardware_id=node.get_name())
+                              message=message, hardware_id=role)
     status.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
     msg = DiagnosticArray()
     msg.header.stamp = stamp

@@ -6,7 +6,8 @@ tables, ``parameters.render_markdown_table`` documents them, and the checks of i
 (``parse_axes``, ``parse_voltage_command``) live here so every node validates the same way.
 
 All names are relative (``joint_states``) or private (``~/gust``), so a whole rig can be moved
-with ``--ros-args -r __ns:=/rig2``.
+with ``--ros-args -r __ns:=/rig2``. The tables name each node by its role (``DRIVER``...),
+which a ``-r __node:=`` rename leaves as it is.
 
 QoS. Two publisher profiles are used:
 
