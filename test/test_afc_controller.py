@@ -299,6 +299,9 @@ def test_renamed_nodes_still_find_each_other(harness):
     answer = harness.call(SetBool, 'rig_a/estop', SetBool.Request(data=True))
     assert answer.success, answer.message
     assert harness.spin_until(lambda: controller.driver_state == 'ESTOP', 5.0)
-    names = {(s.name, s.hardware_id) for msg in reports for s in msg.status}
-    assert (f'{harness.namespace}/rig_a', interfaces.DRIVER) in names
-    assert (f'{harness.namespace}/ctl_a', interfaces.CONTROLLER) in names
+
+    def seen():
+        return {(s.name, s.hardware_id) for msg in reports for s in msg.status}
+    expected = {(f'{harness.namespace}/rig_a', interfaces.DRIVER),
+                (f'{harness.namespace}/ctl_a', interfaces.CONTROLLER)}
+    assert harness.spin_until(lambda: expected <= seen(), 5.0), seen()
