@@ -1,6 +1,7 @@
 """Tests of trms_afc.rig.hardware: what every real-rig backend shares."""
 
 import math
+from pathlib import Path
 import time
 
 import pytest
@@ -10,34 +11,18 @@ from trms_afc.rig.hardware import HardwareBackend
 from trms_afc.rig.hardware import HardwareParams
 from trms_afc.rig.hardware import RawSample
 
-# In a fresh process, on a device of nothing but counters (so that no simulation loads
-# kernels of its own): the kernels with machine code once the backend is open, and those
-# that writes and reads added after that (none: open loaded them).
+# In a fresh process, on the scripted device below with counts that only grow (so that no
+# simulation loads kernels of its own): the kernels with machine code once the backend is
+# open, and those that writes and reads added after that (none: open loaded them).
 _PRIMED = """
+import itertools
+import sys
 import time
+sys.path.insert(0, {test_dir!r})
+from test_hardware import Scripted
 from trms_afc.base import jit
-from trms_afc.rig.hardware import HardwareBackend
-from trms_afc.rig.hardware import RawSample
 
-class Counters(HardwareBackend):
-    name = 'counters'
-    count = 0
-
-    def _connect(self):
-        self._set_encoders((2000, 2000), 16)
-
-    def _disconnect(self):
-        pass
-
-    def _sample(self):
-        self.count += 1
-        return RawSample((self.count, 2 * self.count), time.monotonic(), 1e-4)
-
-    def _apply(self, u_main, u_tail):
-        pass
-
-
-backend = Counters()
+backend = Scripted((k, 2 * k) for k in itertools.count(1))
 before_open = jit.loaded()
 backend.open()
 after_open = jit.loaded()
@@ -55,7 +40,7 @@ print(jit.gained(after_open))
 def test_open_loads_every_kernel_a_read_or_write_reaches(fresh_python):
     # Loaded (or, on the first run after a change, compiled) in the driver's first ticks,
     # they would stall its loop (SimBackend.prime; HardwareBackend._prime).
-    lines = fresh_python(_PRIMED).splitlines()
+    lines = fresh_python(_PRIMED.format(test_dir=str(Path(__file__).parent))).splitlines()
     assert lines[0] == '20 True (-2.5, 0.4)'
     # Something to load (else the check below proves nothing), all of it at open.
     assert lines[1] != '[]'
