@@ -132,11 +132,13 @@
         ki: 55.5  # [0, 500]
         kd: 15.5  # [0, 500]
         derivative_cutoff_hz: 9.62  # [0.1, 500]
+        windup_share: 0.5  # [0, 1]
       yaw:
         kp: 10.5  # [0, 500]
         ki: 24.6  # [0, 500]
         kd: 11.9  # [0, 500]
         derivative_cutoff_hz: 1.69  # [0.1, 500]
+        windup_share: 1.0  # [0, 1]
 /**/reference_generator:
   ros__parameters:
     rate_hz: 100.0  # [1, 2000]

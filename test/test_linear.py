@@ -184,5 +184,6 @@ def test_trms_tune_damping_prints_the_table_and_writes_a_record_experiments_can_
     assert 'The AFC flown the same way' in text
     assert 'The yaw loop of the shipped PID' in text
     gains = read_record(out)['pid']['pitch']
-    assert set(gains) == set(SPACE['pid'])
+    assert set(gains) == set(SPACE['pid']) | {'windup_share'}   # the rest: the shipped's
+    assert gains['windup_share'] == pid.default_gains().pitch.windup_share
     assert tuning.recorded_gains(str(out))['pid'].pitch == pid.PidAxisGains(**gains)

@@ -77,6 +77,32 @@ def test_integration_continues_when_error_pulls_out_of_saturation():
     assert axis.integral == pytest.approx(10.0 - 0.1 * DT)
 
 
+@pytest.mark.parametrize('share, integrates', ((1.0, False), (0.6, False), (0.4, True),
+                                               (0.0, True)))
+def test_a_command_saturated_by_u_p_stops_the_integral_by_its_share(share, integrates):
+    axis = PidAxis(PidAxisGains(kp=4.0, ki=1.0, kd=0.0, windup_share=share), u_limit=2.5)
+    axis.integral = 0.5                   # u_i = 0.5 V; u_p = 4 V: u_raw = 4.5 V
+    terms = axis.step(0.0, (1.0, 0.0, 0.0), DT)
+    assert terms.saturated and terms.u == 2.5
+    # share * 4.5 + (1 - share) * 0.5 is past 2.5 V for share > 0.5.
+    assert axis.integral == pytest.approx(0.5 + DT if integrates else 0.5)
+
+
+@pytest.mark.parametrize('share', (0.0, 0.5, 1.0))
+def test_an_integral_term_past_the_limit_stops_the_integral_at_any_share(share):
+    axis = PidAxis(PidAxisGains(kp=0.0, ki=1.0, kd=0.0, windup_share=share), u_limit=2.5)
+    axis.integral = 3.0                   # u_i = 3 V alone past 2.5 V
+    axis.step(0.0, (0.2, 0.0, 0.0), DT)   # e > 0 asks for more: frozen
+    assert axis.integral == 3.0
+    axis.step(0.0, (-0.2, 0.0, 0.0), DT)  # e < 0 asks for less: integrates
+    assert axis.integral == pytest.approx(3.0 - 0.2 * DT)
+
+
+def test_validate_rejects_a_windup_share_above_the_whole_command():
+    with pytest.raises(ValueError, match='windup_share = 1.5 is above its maximum 1.0'):
+        PidAxisGains(windup_share=1.5).validate('pitch')
+
+
 @pytest.mark.parametrize('u_limit', (2.5, 0.5))
 def test_output_within_limits(u_limit):
     rng = np.random.default_rng(3)
@@ -104,7 +130,7 @@ def test_freeze_and_reset():
     assert all(axis.rate.rate == 0.0 for axis in ctrl.axes)
 
 
-@pytest.mark.parametrize('name', ('kp', 'ki', 'kd', 'derivative_cutoff_hz'))
+@pytest.mark.parametrize('name', ('kp', 'ki', 'kd', 'derivative_cutoff_hz', 'windup_share'))
 def test_validate_rejects_bad_gains(name):
     for bad in (-1.0, math.nan, math.inf):
         gains = replace(PidAxisGains(), **{name: bad})

@@ -40,3 +40,15 @@ def test_every_afc_record_in_docs_says_its_rotor_lead_and_windup_share():
             assert 'windup_share' in gains, f'{path.name}: afc.{axis}'
             checked += 1
     assert checked >= 20
+
+
+def test_every_pid_record_in_docs_says_its_windup_share():
+    # As above: PID records made before its windup_share existed say 1, the rule they were
+    # made with, or they would fly with the shipped pitch share (0.5).
+    docs = Path(__file__).resolve().parent.parent / 'docs'
+    checked = 0
+    for path in sorted(docs.glob('*.json')):
+        for axis, gains in read_record(path).get('pid', {}).items():
+            assert 'windup_share' in gains, f'{path.name}: pid.{axis}'
+            checked += 1
+    assert checked >= 40

@@ -4,8 +4,9 @@ PID baseline per axis, with a filtered derivative and conditional-integration an
 It sees exactly what the AFC sees: the quantised angle and the prefiltered reference with its
 rate. The derivative is r' minus a low-passed backward difference of the measured angle (so a
 reference step gives no derivative kick), the integral stops growing while the output is
-saturated in the direction the error asks for (the AFC's rule with ``windup_share`` 1,
-as on its yaw axis).
+saturated in the direction the error asks for. ``windup_share`` < 1 judges that on the
+integral term plus that share of the rest (u_p + u_d), as the AFC's ``windup_share`` does
+on its adaptive part: 1 is the saturated command itself, 0 the integral alone.
 Built with ``lanes=N`` an axis steps N independent copies on (N,) arrays (``trms_afc.lanes``).
 """
 
@@ -32,10 +33,14 @@ class PidAxisGains:
     ki: float = ranged(0.5, 0.0, 500.0, 'integral gain [V/(rad s)]')
     kd: float = ranged(2.0, 0.0, 500.0, 'derivative gain [V s/rad]')
     derivative_cutoff_hz: float = ranged(5.0, 0.1, 500.0, 'cutoff of the derivative filter [Hz]')
+    windup_share: float = ranged(1.0, 0.0, 1.0,
+                                 'anti-windup: the integral stops while u_i + windup_share * '
+                                 '(u_p + u_d) is past the voltage limit in the direction e '
+                                 'asks; 1: the whole command, 0: the integral term alone')
 
     def validate(self, axis: str = 'axis') -> None:
         """Raise ValueError naming the first bad gain."""
-        check_gains(self, f'PID gain {axis}', ('kp', 'ki', 'kd'))
+        check_gains(self, f'PID gain {axis}', ('kp', 'ki', 'kd', 'windup_share'))
         check(self, f'PID gain {axis}')
 
 
@@ -52,7 +57,7 @@ class PidAxisTerms:
     saturated: bool = False
 
 
-PID_GAIN_COLUMNS = ('kp', 'ki', 'kd')
+PID_GAIN_COLUMNS = ('kp', 'ki', 'kd', 'windup_share')
 TERM_NAMES = tuple(PidAxisTerms.__slots__)
 # Rows of an axis' buffer (``ControllerAxis``): the integral, the rate estimator's history
 # and time constant, the gains, the terms, then the settings.
@@ -80,15 +85,19 @@ def _pid_lane(angle, r0, r1, dt, integral, history, time_constant, gains, u_limi
     kp = gains[0, j]
     ki = gains[1, j]
     kd = gains[2, j]
+    share = gains[3, j]
     e = r0 - angle
     de = r1 - rate_step(history, j, angle, dt, time_constant)
     u_p = kp * e
     u_d = kd * de
-    u_raw = u_p + ki * integral[j] + u_d
+    u_i = ki * integral[j]
+    u_raw = u_p + u_i + u_d
     u = saturate_one(u_raw, u_limit)
     saturated = u != u_raw
-    # Conditional integration: no growth that pushes further into saturation.
-    winding = saturated and e * (u_raw - u) > 0.0
+    # Conditional integration: no growth that pushes further past the limit, judged on the
+    # integral term plus a share of the rest; share 1 is the saturated command itself.
+    windup = share * u_raw + (1.0 - share) * u_i
+    winding = abs(windup) > u_limit and e * windup > 0.0
     if dt > 0.0 and adapting and not winding:
         integral[j] = integral[j] + e * dt
     terms[0, j] = e
@@ -210,11 +219,15 @@ def default_gains() -> PidGains:
     Round 8 of docs/tuning.md: the best held-out score of the searches whose linearised pitch
     and yaw loops are stable on the paper plant and on 20 plants drawn +/-20 % around it
     (``simulation.linear``); the PIDs of rounds 4 and 5 are linearly unstable near hover
-    and limit-cycle in calm air. (The AFC's best is its round 4.)
+    and limit-cycle in calm air. Pitch's ``windup_share`` 0.5 (yaw's 1) is the best held-out
+    score of the shares tried on these gains, the way the AFC's was chosen (docs/tuning.md,
+    Anti-windup): 0.1186 rad against 0.1241 with 1 on both axes.
     """
     return PidGains(
-        pitch=PidAxisGains(kp=1.4, ki=55.5, kd=15.5, derivative_cutoff_hz=9.62),
-        yaw=PidAxisGains(kp=10.5, ki=24.6, kd=11.9, derivative_cutoff_hz=1.69))
+        pitch=PidAxisGains(kp=1.4, ki=55.5, kd=15.5, derivative_cutoff_hz=9.62,
+                           windup_share=0.5),
+        yaw=PidAxisGains(kp=10.5, ki=24.6, kd=11.9, derivative_cutoff_hz=1.69,
+                         windup_share=1.0))
 
 
 class PidTwoAxisController(TwoAxisController):

@@ -243,17 +243,18 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
     p = plant_file.read(plant_path) if plant_path else PRESETS['paper']
     best, _ = most_damped(box, p, seed=seed, maxiter=maxiter)
     best_dd, _ = most_damped(dict(box, kdd=ACCELERATION_BOX), p, seed=seed, maxiter=maxiter)
-    damped = replace(shipped, pitch=PidAxisGains(**best))
+    # The gains outside the box (windup_share) stay the shipped pitch's.
+    damped = replace(shipped, pitch=replace(shipped.pitch, **best))
     rows = {'shipped': dict(gains=dict(shipped.pitch.__dict__),
                             **damping(shipped.pitch, p),
                             calm=calm_swing(shipped, plant_path),
                             over_draws=damping_over_draws(shipped.pitch, p)),
-            'most_damped_pid': dict(gains=best, **damping(damped.pitch, p),
+            'most_damped_pid': dict(gains=dict(damped.pitch.__dict__), **damping(damped.pitch, p),
                                     calm=calm_swing(damped, plant_path),
                                     over_draws=damping_over_draws(damped.pitch, p)),
             'most_damped_with_acceleration': dict(
-                gains=best_dd, **damping(PidAxisGains(**{k: v for k, v in best_dd.items()
-                                                         if k != 'kdd'}), p,
+                gains=best_dd, **damping(replace(shipped.pitch, **{k: v for k, v in best_dd.items()
+                                                                   if k != 'kdd'}), p,
                                          kdd=best_dd['kdd']))}
     return {'plant': plant_path or 'paper', 'operating_points': list(OPERATING_POINTS),
             'delay_s': LoopDelay().seconds, 'rows': rows,
