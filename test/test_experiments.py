@@ -420,6 +420,26 @@ def test_trms_experiments_flies_the_gains_of_a_tuning_record(tmp_path, monkeypat
     assert not seen
 
 
+def test_trms_experiments_takes_one_record_per_controller(tmp_path, monkeypatch, capsys):
+    pid_record = tmp_path / 'pid.json'
+    pid_record.write_text(json.dumps({'pid': {'gains': {'pitch': {'windup_share': 1.0}}}}))
+    afc_record = tmp_path / 'afc.json'
+    afc_record.write_text(json.dumps({'afc': {'gains': {'yaw': {'lam': 2.0}}}}))
+    seen = []
+    monkeypatch.setattr(experiments, 'run_all',
+                        lambda scenarios, **k: (seen.extend(scenarios), ([], []))[1])
+    monkeypatch.setattr(experiments, 'write_outputs', lambda *a, **k: None)
+    monkeypatch.setattr(experiments, 'markdown', lambda *a, **k: '')
+    assert experiments.main(['--gains', str(afc_record), '--gains', str(pid_record),
+                             '--out', str(tmp_path / 'o')]) == 0
+    assert seen and all(sc.pid_gains.pitch.windup_share == 1.0 and sc.afc_gains.yaw.lam == 2.0
+                        for sc in seen)
+    seen.clear()
+    assert experiments.main(['--gains', str(pid_record), '--gains', str(pid_record)]) == 2
+    assert 'pid gains given by two --gains records' in capsys.readouterr().err
+    assert not seen
+
+
 _HELD_OUT = tuning.validation_scenarios
 
 

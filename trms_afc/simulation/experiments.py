@@ -464,9 +464,10 @@ def main(argv=None) -> int:
                         help='shape every step, square and triangle with this bandwidth '
                              f"[rad/s] instead of the scenario's (default "
                              f'{Shaping.prefilter_bandwidth:g}), for both controllers')
-    parser.add_argument('--gains', default=None, metavar='JSON',
+    parser.add_argument('--gains', action='append', default=None, metavar='JSON',
                         help='fly the gains of a trms_tune record (its --out) instead of the '
-                             'shipped ones, for the controllers it holds')
+                             'shipped ones, for the controllers it holds (repeatable: one '
+                             'record per controller)')
     parser.add_argument('--plant', default=None, metavar='YAML',
                         help='fly every scenario on this plant file (trms_identify) instead '
                              'of its preset; the Monte Carlo then spreads around it')
@@ -488,7 +489,12 @@ def main(argv=None) -> int:
             plant_file.read(args.plant)      # a bad file fails before anything runs
             scenarios = [replace(sc, plant_file=args.plant) for sc in scenarios]
         if args.gains is not None:
-            recorded = tuning.recorded_gains(args.gains)
+            recorded = {}
+            for path in args.gains:
+                for kind, gains in tuning.recorded_gains(path).items():
+                    if kind in recorded:
+                        raise ValueError(f'{path}: {kind} gains given by two --gains records')
+                    recorded[kind] = gains
             scenarios = [replace(sc, **{f'{kind}_gains': g for kind, g in recorded.items()})
                          for sc in scenarios]
     except (ScenarioError, plant_file.PlantFileError, ValueError) as err:
