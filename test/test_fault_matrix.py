@@ -359,13 +359,20 @@ def test_row05_drops_bursts_reordered(harness):
     gaps = np.diff(np.array(arrivals))
     # Only gaps inside the measured window: rows before t0 were dropped above, so a start-up
     # hiccup before t0 would be matched with the blackout's 0 V seconds later.
-    starts = np.array(arrivals)[:-1][(gaps > TIMEOUT) & (np.array(arrivals)[:-1] >= t0)]
+    arrived = np.array(arrivals)
+    gap_at = (gaps > TIMEOUT) & (arrived[:-1] >= t0)
     latencies, lateness = [], []
-    for a in starts:
+    for a, back in zip(arrived[:-1][gap_at], arrived[1:][gap_at]):
         # A gap that began with the motors at 0 V already (an earlier trip that commands
         # did not lift yet, under load) has nothing left to stop.
         before = rows[rows[:, 0] <= a + TIMEOUT]
         if not len(before) or not np.any(before[-1, 1:3] != 0.0):
+            continue
+        # Nor one the driver's loop did not tick through: with commands stamped on arrival
+        # by the middleware, a stall of the driver's whole process (CI at d8d2a1f, the
+        # controller's process stalled 287 ms at the same time) shows as a gap, but the loop
+        # next ran with a fresh command; the firmware's watchdog is the rig's guard there.
+        if not np.any((rows[:, 0] > a + TIMEOUT) & (rows[:, 0] <= back)):
             continue
         later = rows[(rows[:, 0] > a + TIMEOUT) & ~driven]
         if len(later):
