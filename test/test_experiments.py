@@ -154,6 +154,41 @@ def test_evaluate_a_population_equals_one_objective_per_candidate():
         assert c == pytest.approx(tuning.objective('pid', gains, short), rel=1e-9)
 
 
+def test_the_windup_shares_are_searched_on_their_own_scale_when_asked():
+    assert tuning.keys('pid') == [k for k in tuning.keys('pid', with_share=True)
+                                  if not k.endswith('.windup_share')]
+    names = tuning.keys('pid', with_share=True)
+    assert names[4] == 'pitch.windup_share' and names[-1] == 'yaw.windup_share'
+    box = tuning.search_box('pid', names)
+    assert box[4] == (0.0, 1.0, False) and box[0] == (*tuning.SPACE['pid']['kp'], True)
+    on_log = np.array([lg for _, _, lg in box])
+    x = np.array([[math.log(2.0)] * 4 + [0.0] + [math.log(3.0)] * 4 + [0.7]])
+    assert tuning.gain_values(x, on_log)[0] == pytest.approx([2.0] * 4 + [0.0]
+                                                             + [3.0] * 4 + [0.7])
+    # the share a candidate carries is the one its lane flies
+    base = closed_loop.pid.default_gains()
+    short = [replace(sc, duration=6.0) for sc in tuning.tuning_scenarios()[:1]]
+    row = tuning.gains_to_vector('pid', base, with_share=True)
+    rows = np.array([[dict(row, **{'pitch.windup_share': share})[k] for k in names]
+                     for share in (0.0, 1.0)])
+    costs = tuning.evaluate('pid', base, rows, short, chunks=1, names=names)
+    assert costs[0] != costs[1]
+    for r, c in zip(rows, costs):
+        gains = tuning.vector_to_gains('pid', base, dict(zip(names, r)))
+        assert c == pytest.approx(tuning.objective('pid', gains, short), rel=1e-3)
+
+
+def test_trms_tune_with_windup_share_records_what_it_searched(tmp_path):
+    out = tmp_path / 't.json'
+    assert tuning.main(['--controller', 'pid', '--generations', '1', '--duration', '0.5',
+                        '--workers', '1', '--with-windup-share', '--out', str(out)]) == 0
+    record = json.loads(out.read_text())['pid']
+    assert record['searched'] == tuning.keys('pid', with_share=True)
+    assert record['candidates_per_generation'] == tuning.POPSIZE['pid'] * 10
+    for axis in tuning.AXES:
+        assert 0.0 <= record['gains'][axis]['windup_share'] <= 1.0
+
+
 def test_oscillation_finds_a_sustained_one():
     t = np.arange(0.0, 40.0, 0.002)
     s = {'t': t, 'raw_pitch': np.zeros_like(t), 'pitch': 0.05 * np.sin(2 * np.pi * 0.6 * t),

@@ -10,7 +10,8 @@ Procedure (identical for both controllers, so the comparison is honest; docs/tun
    lose); a diverged candidate (``monte_carlo.diverged``: not finite, an error above 2 rad
    or a voltage past the limit) costs ``DIVERGED_COST``.
 2. Optimizer: scipy's differential evolution (``scipy.optimize.differential_evolution``) on
-   the logarithm of every gain inside a box per gain (``SPACE``). The first population is
+   the logarithm of every gain inside a box per gain (``SPACE``; a ``windup_share``, when
+   searched, on its own scale in [0, 1]: ``LINEAR_SPACE``). The first population is
    the shipped gains and ``popsize`` x dimensions - 1 candidates drawn around them (log-normal,
    ``INIT_SPREAD``; a uniform draw over the whole box spends the budget far from anything
    that flies). The whole generation is evaluated at once, one candidate per lane of
@@ -59,6 +60,11 @@ SPACE = {
     'pid': {'kp': (0.1, 200.0), 'ki': (0.01, 200.0), 'kd': (0.05, 200.0),
             'derivative_cutoff_hz': (0.5, 50.0)},
 }
+# Searched on their own scale, not the logarithm (a share of 0 is a value like any other),
+# and only when asked (``--with-windup-share``, round 11 of docs/tuning.md): both controllers
+# have this gain per axis, so both get the same two more dimensions.
+LINEAR_SPACE = {'windup_share': (0.0, 1.0)}
+LINEAR_INIT_SPREAD = 0.25   # std of the first population around the start, in the share
 AXES = ('pitch', 'yaw')
 CHATTER_WEIGHT = 1e-4   # [rad per V/s]
 SATURATION_WEIGHT = 0.05
@@ -66,7 +72,8 @@ DIVERGED_COST = 10.0
 DEFAULTS = {'afc': afc.default_gains, 'pid': pid.default_gains}
 # scipy's popsize is a multiple of the dimension (AFC 26 gains x 5, PID 8 x 14 per
 # generation); with these generations (plus the first population) both controllers get
-# about the same budget: 2210 and 2240 evaluations.
+# about the same budget: 2210 and 2240 evaluations. With the shares (28 and 10 gains) both
+# generations hold 140 candidates, so equal generations give equal budgets.
 POPSIZE = {'afc': 5, 'pid': 14}
 GENERATIONS = {'afc': 16, 'pid': 19}
 OSCILLATION_BAND = (0.3, 3.0)   # [Hz]
@@ -120,10 +127,10 @@ def validation_scenarios(duration: float = 40.0) -> List[Scenario]:
     ]
 
 
-def gains_to_vector(kind: str, gains) -> Dict[str, float]:
-    """Flatten the tuned entries of ``gains`` to {'pitch.lam': value, ...}."""
-    return {f'{axis}.{name}': getattr(getattr(gains, axis), name)
-            for axis in AXES for name in SPACE[kind]}
+def gains_to_vector(kind: str, gains, with_share: bool = False) -> Dict[str, float]:
+    """Flatten the tuned entries of ``gains`` to {'pitch.lam': value, ...} (``keys``)."""
+    return {key: getattr(getattr(gains, key.split('.', 1)[0]), key.split('.', 1)[1])
+            for key in keys(kind, with_share)}
 
 
 def vector_to_gains(kind: str, base, vector: Dict[str, object]):
@@ -162,9 +169,20 @@ def recorded_gains(path) -> Dict[str, object]:
     return out
 
 
-def keys(kind: str) -> List[str]:
-    """Return the searched gains of ``kind`` in order ('pitch.lam', ...)."""
-    return [f'{axis}.{name}' for axis in AXES for name in SPACE[kind]]
+def keys(kind: str, with_share: bool = False) -> List[str]:
+    """Return the searched gains of ``kind`` in order ('pitch.lam', ...), shares last per axis."""
+    names = list(SPACE[kind]) + (list(LINEAR_SPACE) if with_share else [])
+    return [f'{axis}.{name}' for axis in AXES for name in names]
+
+
+def search_box(kind: str, names: List[str]) -> List[tuple]:
+    """Return (low, high, on_log) per searched gain of ``names`` (``SPACE``, ``LINEAR_SPACE``)."""
+    out = []
+    for key in names:
+        name = key.split('.', 1)[1]
+        on_log = name in SPACE[kind]
+        out.append((*(SPACE[kind] if on_log else LINEAR_SPACE)[name], on_log))
+    return out
 
 
 def lane_costs(metrics: Dict[str, np.ndarray], u_limit: float) -> np.ndarray:
@@ -185,13 +203,14 @@ def _evaluate_chunk(args):
 
 
 def evaluate(kind: str, base, candidates: np.ndarray, scenarios, pool=None,
-             chunks: int = 2) -> np.ndarray:
+             chunks: int = 2, names: Optional[List[str]] = None) -> np.ndarray:
     """
-    Return the objective of each candidate (rows of ``candidates``: gains in ``keys`` order).
+    Return the objective of each candidate (rows of ``candidates``: gains in ``names`` order).
 
-    Every (chunk of candidates, scenario) pair is one batch job; ``pool`` maps them.
+    ``names`` default ``keys(kind)``. Every (chunk of candidates, scenario) pair is one batch
+    job; ``pool`` maps them.
     """
-    names = keys(kind)
+    names = keys(kind) if names is None else names
     parts = np.array_split(np.arange(len(candidates)), max(1, min(chunks, len(candidates))))
     jobs = [(kind, base, {k: candidates[idx, j].tolist() for j, k in enumerate(names)}, sc)
             for idx in parts for sc in scenarios]
@@ -369,10 +388,15 @@ def damping_penalty(values: np.ndarray, names: List[str], min_damping: float,
     return out
 
 
+def gain_values(x: np.ndarray, on_log: np.ndarray) -> np.ndarray:
+    """Return the gains of search points ``x`` (last axis: the gains; ``on_log`` per gain)."""
+    return np.where(on_log, np.exp(np.where(on_log, x, 0.0)), x)
+
+
 def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: float = 25.0,
          workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
          with_gust: bool = False, base=None, min_damping: Optional[float] = None,
-         damped_axes: str = 'both', damping_draws: int = 0) -> dict:
+         damped_axes: str = 'both', damping_draws: int = 0, with_share: bool = False) -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
@@ -384,7 +408,8 @@ def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: 
     shipped ones). ``min_damping`` (PID only): the least damping ratio its linearised loops
     of ``damped_axes`` ('both' or 'pitch') must have, on the plant and on ``damping_draws``
     plants drawn around it (``damping_penalty``). ``generations``: default
-    ``GENERATIONS[kind]``.
+    ``GENERATIONS[kind]``. ``with_share``: search each axis's ``windup_share`` too
+    (``LINEAR_SPACE``).
     """
     if generations is None:
         generations = GENERATIONS[kind]
@@ -396,18 +421,21 @@ def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: 
     params = plant_file.read(plant) if plant else PRESETS['paper']
     from scipy.optimize import differential_evolution
     base = base if base is not None else DEFAULTS[kind]()
-    names = keys(kind)
-    box = [SPACE[kind][k.split('.', 1)[1]] for k in names]
-    bounds = [(math.log(lo), math.log(hi)) for lo, hi in box]
+    names = keys(kind, with_share)
+    box = search_box(kind, names)
+    on_log = np.array([lg for _, _, lg in box])
+    bounds = [(math.log(lo), math.log(hi)) if lg else (lo, hi) for lo, hi, lg in box]
     # Clipped into the box before the logarithm: a start gain may be 0 (a term off).
-    start = [math.log(min(max(gains_to_vector(kind, base)[k], lo), hi))
-             for k, (lo, hi) in zip(names, box)]
+    start_values = gains_to_vector(kind, base, with_share)
+    start = [(math.log if lg else float)(min(max(start_values[k], lo), hi))
+             for k, (lo, hi, lg) in zip(names, box)]
     scenarios = on_plant(tuning_scenarios(duration, with_gust), plant)
     history = []
     per_generation = POPSIZE[kind] * len(names)
     rng = np.random.default_rng(seed)
     low, high = np.array(bounds).T
-    first = np.clip(np.array(start) + INIT_SPREAD * rng.standard_normal(
+    spread = np.where(on_log, INIT_SPREAD, LINEAR_INIT_SPREAD)
+    first = np.clip(np.array(start) + spread * rng.standard_normal(
         (per_generation, len(names))), low, high)
     first[0] = start
     init = first if start_from == 'shipped' else 'latinhypercube'
@@ -416,8 +444,8 @@ def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: 
     with ctx.Pool(max(1, workers)) as pool:
         def cost(x):
             # x: (dimensions, candidates) in log space (scipy's vectorized form).
-            values = np.exp(x[None, :] if x.ndim == 1 else x.T)
-            costs = evaluate(kind, base, values, scenarios, pool, chunks=workers)
+            values = gain_values(x[None, :] if x.ndim == 1 else x.T, on_log)
+            costs = evaluate(kind, base, values, scenarios, pool, chunks=workers, names=names)
             if min_damping is not None:
                 costs = costs + damping_penalty(values, names, min_damping, params, base,
                                                 damped_axes, damping_draws)
@@ -434,11 +462,11 @@ def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: 
             popsize=POPSIZE[kind],
             polish=False, tol=0.0, vectorized=True,
             updating='deferred', callback=progress)
-    best = vector_to_gains(kind, base, dict(zip(names, np.exp(result.x).tolist())))
+    best = vector_to_gains(kind, base, dict(zip(names, gain_values(result.x, on_log).tolist())))
     return {'controller': kind, 'optimizer': 'scipy.optimize.differential_evolution',
             'popsize': POPSIZE[kind], 'candidates_per_generation': per_generation,
             'generations': generations, 'evaluations': len(history), 'seed': seed,
-            'start_from': start_from, 'min_damping': min_damping,
+            'start_from': start_from, 'searched': names, 'min_damping': min_damping,
             'damped_axes': damped_axes if min_damping is not None else None,
             'damping_draws': damping_draws if min_damping is not None else None,
             'training': [sc.name for sc in scenarios], 'training_duration_s': duration,
@@ -492,6 +520,9 @@ def main(argv=None) -> int:
     parser.add_argument('--damped-axes', choices=sorted(DAMPED_AXES), default='both',
                         help='the loops --min-damping applies to (default both; round 6 '
                              'of docs/tuning.md used pitch)')
+    parser.add_argument('--with-windup-share', action='store_true',
+                        help="also search each axis's windup_share, in [0, 1] on its own "
+                             'scale (round 11 of docs/tuning.md)')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -536,7 +567,8 @@ def main(argv=None) -> int:
                             plant=args.plant, start_from=args.start_from,
                             with_gust=args.with_gust, base=starts.get(kind),
                             min_damping=args.min_damping, damped_axes=args.damped_axes,
-                            damping_draws=args.damping_draws)
+                            damping_draws=args.damping_draws,
+                            with_share=args.with_windup_share)
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
