@@ -3,10 +3,12 @@
 from dataclasses import replace
 import math
 
+import numpy as np
 import pytest
 
 from trms_afc.control.afc import AfcAxis
 from trms_afc.control.afc import AfcTwoAxisController
+from trms_afc.control.axis import rotor_lead_step
 from trms_afc.control.pid import PidAxis
 from trms_afc.control.pid import PidAxisGains
 from trms_afc.control.pid import PidTwoAxisController
@@ -93,3 +95,32 @@ def test_one_rig_pair_step_equals_each_axis_on_its_own(kind):
 def test_lanes_controller_steps_each_axis(kind):
     make = {'afc': AfcTwoAxisController, 'pid': PidTwoAxisController}[kind]
     assert make(lanes=3)._pair is None
+
+
+def _lead_response(lead, lead_filter, dts, u=1.0):
+    lagged = np.zeros(1)
+    return np.array([rotor_lead_step(u, lagged, 0, lead, lead_filter, dt) for dt in dts])
+
+
+def test_rotor_lead_is_the_lead_lag_of_its_time_constants():
+    # Step response of (1 + T p)/(1 + Tf p): 1 + (T/Tf - 1) exp(-t/Tf).
+    lead, lead_filter, dt = 0.3, 0.1, 1e-4
+    y = _lead_response(lead, lead_filter, np.full(5000, dt))
+    t = dt * np.arange(5000)
+    exact = 1.0 + (lead / lead_filter - 1.0) * np.exp(-t / lead_filter)
+    assert y[0] == pytest.approx(lead / lead_filter)
+    np.testing.assert_allclose(y, exact, atol=2e-3)
+
+
+def test_rotor_lead_settles_on_its_input_whatever_the_tick_times():
+    rng = np.random.default_rng(3)
+    dts = rng.uniform(0.0, 0.02, 2000)
+    dts[::50] = 0.3                       # skipped ticks
+    y = _lead_response(0.3, 0.1, dts, u=1.7)
+    assert y[-1] == pytest.approx(1.7, abs=1e-9)
+
+
+def test_rotor_lead_keeps_its_state_on_a_non_finite_command():
+    lagged = np.array([0.8])
+    assert math.isnan(rotor_lead_step(math.nan, lagged, 0, 0.3, 0.1, DT))
+    assert lagged[0] == 0.8

@@ -47,6 +47,7 @@ from trms_afc.base.jit import kernel
 from trms_afc.control.axis import check_gains
 from trms_afc.control.axis import ControllerAxis
 from trms_afc.control.axis import inputs_ok
+from trms_afc.control.axis import rotor_lead_step
 from trms_afc.control.axis import TwoAxisController
 from trms_afc.control.observer import AccelerationObserver
 from trms_afc.control.observer import observe
@@ -184,26 +185,6 @@ def _memberships(x, scale):
     m4 = _gauss(z - _CENTRES_OVER_WIDTH[4])
     total = m0 + m1 + m2 + m3 + m4
     return (m0 / total, m1 / total, m2 / total, m3 / total, m4 / total)
-
-
-@kernel
-def rotor_lead_step(u, lagged, j, lead, lead_filter, dt):
-    """
-    Return ``u`` [V] through the lead-lag (1 + lead*p)/(1 + lead_filter*p); advance its state.
-
-    Written as u*lead/lead_filter + (1 - lead/lead_filter)*x, with x = ``lagged[j]`` the
-    first-order lag of u by lead_filter [s] (backward Euler, exact in steady state for
-    any dt, so late or skipped ticks don't bias it). lead = 0 returns u unchanged; x
-    follows u even then, so that a lead switched on live starts without a kick. A
-    non-finite u leaves x as it was.
-    """
-    x = lagged[j]
-    if dt > 0.0 and math.isfinite(u):
-        lagged[j] = x + dt / (lead_filter + dt) * (u - x)
-    if lead == 0.0:
-        return u
-    ratio = lead / lead_filter
-    return ratio * u + (1.0 - ratio) * x
 
 
 @kernel

@@ -212,6 +212,26 @@ def inputs_ok(angle, r0, r1, r2, dt):
             and math.isfinite(r2) and math.isfinite(dt) and dt >= 0.0)
 
 
+@kernel
+def rotor_lead_step(u, lagged, j, lead, lead_filter, dt):
+    """
+    Return ``u`` [V] through the lead-lag (1 + lead*p)/(1 + lead_filter*p); advance its state.
+
+    Written as u*lead/lead_filter + (1 - lead/lead_filter)*x, with x = ``lagged[j]`` the
+    first-order lag of u by lead_filter [s] (backward Euler, exact in steady state for
+    any dt, so late or skipped ticks don't bias it). lead = 0 returns u unchanged; x
+    follows u even then, so that a lead switched on live starts without a kick. A
+    non-finite u leaves x as it was.
+    """
+    x = lagged[j]
+    if dt > 0.0 and math.isfinite(u):
+        lagged[j] = x + dt / (lead_filter + dt) * (u - x)
+    if lead == 0.0:
+        return u
+    ratio = lead / lead_filter
+    return ratio * u + (1.0 - ratio) * x
+
+
 class TwoAxisController:
     """
     Two independent single-axis controllers (pitch, yaw), no decoupling.
