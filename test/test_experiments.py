@@ -189,6 +189,25 @@ def test_trms_tune_with_windup_share_records_what_it_searched(tmp_path):
         assert 0.0 <= record['gains'][axis]['windup_share'] <= 1.0
 
 
+def test_trms_tune_with_rotor_lead_searches_the_pids_lead_lag(tmp_path, capsys):
+    out = tmp_path / 't.json'
+    assert tuning.main(['--controller', 'pid', '--generations', '1', '--duration', '0.5',
+                        '--workers', '1', '--with-rotor-lead', '--min-damping', '0.0',
+                        '--out', str(out)]) == 0
+    record = json.loads(out.read_text())['pid']
+    assert record['searched'] == tuning.keys('pid', with_lead=True)
+    assert 'pitch.rotor_lead_filter' in record['searched']
+    assert record['candidates_per_generation'] == tuning.POPSIZE['pid'] * 12
+    for axis in tuning.AXES:
+        for name, (lo, hi) in tuning.PID_LEAD_SPACE.items():
+            assert lo <= record['gains'][axis][name] <= hi
+    with pytest.raises(SystemExit):
+        tuning.main(['--controller', 'afc', '--with-rotor-lead'])
+    assert 'needs --controller pid' in capsys.readouterr().err
+    with pytest.raises(ValueError, match='with_lead'):
+        tuning.keys('afc', with_lead=True)
+
+
 def test_oscillation_finds_a_sustained_one():
     t = np.arange(0.0, 40.0, 0.002)
     s = {'t': t, 'raw_pitch': np.zeros_like(t), 'pitch': 0.05 * np.sin(2 * np.pi * 0.6 * t),

@@ -90,6 +90,24 @@ def test_without_gains_the_loop_has_the_beam_pendulum_and_the_motor_lag():
     assert np.any(np.isclose(values, -PAPER.T10 / PAPER.T11))
 
 
+def test_the_lead_lag_of_a_pid_enters_as_the_kernel_writes_it():
+    gains = pid.PidAxisGains(kp=2.0, ki=5.0, kd=3.0, rotor_lead=0.3, rotor_lead_filter=0.1)
+    a = linear.closed_loop_matrix(gains, 0.2, PAPER)
+    _, _, _, _, k, _, t1 = linear.axis_model('pitch', 0.2, PAPER)
+    ratio = 3.0
+    # lag' = (u - lag) / filter, u = -kp angle + ki integral - kd v
+    assert a[7, [0, 3, 4, 7]] == pytest.approx([-20.0, 50.0, -30.0, -10.0])
+    # tau1 sees -(ratio u + (1 - ratio) lag) through the Pade state's -1 + 2 w
+    assert a[2, 7] == pytest.approx(-k * (1.0 - ratio) / t1)
+    plain = linear.closed_loop_matrix(replace(gains, rotor_lead=0.0), 0.2, PAPER)
+    assert a[2, 0] == pytest.approx(ratio * plain[2, 0])
+    # lead = filter is no stage: the loop's modes are those without it, and the lag's own
+    unity = linear.closed_loop_matrix(replace(gains, rotor_lead=0.1), 0.2, PAPER)
+    np.testing.assert_allclose(unity[:7, :7], plain[:7, :7])
+    assert sorted(np.linalg.eigvals(unity).real) == pytest.approx(
+        sorted(np.linalg.eigvals(plain).real))
+
+
 def test_least_damped_counts_an_unstable_mode_and_skips_what_the_sampling_cannot_hold():
     delay = linear.LoopDelay(control_period=2e-3)
     fast = math.pi / 2e-3 * 3.0
@@ -184,6 +202,8 @@ def test_trms_tune_damping_prints_the_table_and_writes_a_record_experiments_can_
     assert 'The AFC flown the same way' in text
     assert 'The yaw loop of the shipped PID' in text
     gains = read_record(out)['pid']['pitch']
-    assert set(gains) == set(SPACE['pid']) | {'windup_share'}   # the rest: the shipped's
-    assert gains['windup_share'] == pid.default_gains().pitch.windup_share
+    outside = {'windup_share', 'rotor_lead', 'rotor_lead_filter'}     # the shipped's
+    assert set(gains) == set(SPACE['pid']) | outside
+    for name in outside:
+        assert gains[name] == getattr(pid.default_gains().pitch, name)
     assert tuning.recorded_gains(str(out))['pid'].pitch == pid.PidAxisGains(**gains)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from trms_afc.control import pid
+from trms_afc.control.axis import rotor_lead_step
 from trms_afc.control.controllers import make_controller
 from trms_afc.control.pid import PidAxis
 from trms_afc.control.pid import PidAxisGains
@@ -130,7 +131,8 @@ def test_freeze_and_reset():
     assert all(axis.rate.rate == 0.0 for axis in ctrl.axes)
 
 
-@pytest.mark.parametrize('name', ('kp', 'ki', 'kd', 'derivative_cutoff_hz', 'windup_share'))
+@pytest.mark.parametrize('name', ('kp', 'ki', 'kd', 'derivative_cutoff_hz', 'windup_share',
+                                  'rotor_lead'))
 def test_validate_rejects_bad_gains(name):
     for bad in (-1.0, math.nan, math.inf):
         gains = replace(PidAxisGains(), **{name: bad})
@@ -143,6 +145,42 @@ def test_validate_rejects_bad_gains(name):
             replace(PidAxisGains(), **{name: 0.0}).validate()
     else:
         replace(PidAxisGains(), **{name: 0.0}).validate()
+
+
+def test_rotor_lead_off_leaves_the_pid_as_it_was():
+    plain = PidAxis(PidAxisGains(kp=3.0, ki=1.0, kd=0.5))
+    leadless = PidAxis(PidAxisGains(kp=3.0, ki=1.0, kd=0.5, rotor_lead=0.0,
+                                    rotor_lead_filter=0.3))
+    for k in range(50):
+        ref = (0.2 * math.sin(0.1 * k), 0.0, 0.0)
+        a, b = plain.step(0.01 * k, ref, DT), leadless.step(0.01 * k, ref, DT)
+        assert a.u == b.u and b.u_lead == 0.0
+
+
+def test_rotor_lead_passes_the_command_through_the_lead_lag():
+    lead, lead_filter = 0.3, 0.1
+    axis = PidAxis(PidAxisGains(kp=2.0, ki=0.0, kd=0.0, rotor_lead=lead,
+                                rotor_lead_filter=lead_filter), u_limit=100.0)
+    lagged = np.zeros(1)
+    for k in range(200):
+        step = axis.step(0.0, (0.5, 0.0, 0.0), DT)    # u_p = 1 V throughout
+        expected = rotor_lead_step(1.0, lagged, 0, lead, lead_filter, DT)
+        assert step.u == pytest.approx(expected, rel=1e-12)
+        assert step.u == pytest.approx(step.u_p + step.u_lead, rel=1e-12)
+    assert step.u == pytest.approx(1.0, abs=1e-6)   # the lead-lag passes steady commands
+    axis.reset()     # the lead-lag starts again from rest: its high-frequency gain at once
+    assert axis.step(0.0, (0.5, 0.0, 0.0), DT).u == pytest.approx(lead / lead_filter)
+
+
+def test_the_lead_transient_counts_toward_the_anti_windup_by_its_share():
+    # u_p = 1 V, amplified 3x at first by the lead: past a 2.5 V limit only with the lead.
+    gains = PidAxisGains(kp=2.0, ki=1.0, kd=0.0, rotor_lead=0.3, rotor_lead_filter=0.1)
+    whole = PidAxis(replace(gains, windup_share=1.0), u_limit=2.5)
+    integral_alone = PidAxis(replace(gains, windup_share=0.0), u_limit=2.5)
+    whole.step(0.0, (0.5, 0.0, 0.0), DT)
+    integral_alone.step(0.0, (0.5, 0.0, 0.0), DT)
+    assert whole.integral == 0.0
+    assert integral_alone.integral == pytest.approx(0.5 * DT)
 
 
 def test_shipped_gains_are_valid():

@@ -7,6 +7,9 @@ reference step gives no derivative kick), the integral stops growing while the o
 saturated in the direction the error asks for. ``windup_share`` < 1 judges that on the
 integral term plus that share of the rest (u_p + u_d), as the AFC's ``windup_share`` does
 on its adaptive part: 1 is the saturated command itself, 0 the integral alone.
+``rotor_lead`` > 0 passes the command through the AFC's lead-lag (1 + rotor_lead p)/(1 +
+rotor_lead_filter p) before saturation (``axis.rotor_lead_step``; not a textbook PID, the
+same stage the AFC has, so that the baseline may have it too); 0, the default, is no stage.
 Built with ``lanes=N`` an axis steps N independent copies on (N,) arrays (``trms_afc.lanes``).
 """
 
@@ -18,6 +21,7 @@ from trms_afc.base.jit import kernel
 from trms_afc.control.axis import check_gains
 from trms_afc.control.axis import ControllerAxis
 from trms_afc.control.axis import inputs_ok
+from trms_afc.control.axis import rotor_lead_step
 from trms_afc.control.axis import TwoAxisController
 from trms_afc.physics.plant import saturate_one
 from trms_afc.physics.plant import U_LIMIT
@@ -37,10 +41,18 @@ class PidAxisGains:
                                  'anti-windup: the integral stops while u_i + windup_share * '
                                  '(u_p + u_d) is past the voltage limit in the direction e '
                                  'asks; 1: the whole command, 0: the integral term alone')
+    rotor_lead: float = ranged(0.0, 0.0, 5.0,
+                               'lead of the lead-lag on the command before saturation [s]; '
+                               '0: none')
+    rotor_lead_filter: float = ranged(0.1, 0.005, 5.0,
+                                      'filter time constant of that lead-lag [s]: the '
+                                      'command is amplified at most rotor_lead / '
+                                      'rotor_lead_filter times')
 
     def validate(self, axis: str = 'axis') -> None:
         """Raise ValueError naming the first bad gain."""
-        check_gains(self, f'PID gain {axis}', ('kp', 'ki', 'kd', 'windup_share'))
+        check_gains(self, f'PID gain {axis}',
+                    ('kp', 'ki', 'kd', 'windup_share', 'rotor_lead'))
         check(self, f'PID gain {axis}')
 
 
@@ -53,14 +65,15 @@ class PidAxisTerms:
     u_p: float = 0.0
     u_i: float = 0.0
     u_d: float = 0.0
+    u_lead: float = 0.0     # what the lead-lag added to u_p + u_i + u_d (0 without it)
     u: float = 0.0
     saturated: bool = False
 
 
-PID_GAIN_COLUMNS = ('kp', 'ki', 'kd', 'windup_share')
+PID_GAIN_COLUMNS = ('kp', 'ki', 'kd', 'windup_share', 'rotor_lead', 'rotor_lead_filter')
 TERM_NAMES = tuple(PidAxisTerms.__slots__)
 # Rows of an axis' buffer (``ControllerAxis``): the integral, the rate estimator's history
-# and time constant, the gains, the terms, then the settings.
+# and time constant, the gains, the terms, the settings, then the lead-lag's filter state.
 _P_INTEGRAL = 0
 _P_HISTORY = 1
 _P_TIME_CONSTANT = _P_HISTORY + 2
@@ -69,18 +82,19 @@ _P_TERMS = _P_GAINS + len(PID_GAIN_COLUMNS)
 _P_U_LIMIT = _P_TERMS + len(TERM_NAMES)
 _P_ADAPTING = _P_U_LIMIT + 1
 _P_REJECTED = _P_ADAPTING + 1
-PACK_ROWS = _P_REJECTED + 1
+_P_LEAD = _P_REJECTED + 1
+PACK_ROWS = _P_LEAD + 1
 _P_U = _P_TERMS + TERM_NAMES.index('u')
 
 
 @kernel
 def _pid_lane(angle, r0, r1, dt, integral, history, time_constant, gains, u_limit, adapting,
-              terms, j):
+              terms, j, lagged):
     """
     One PID step of lane ``j`` on screened inputs (``axis.inputs_ok``).
 
-    ``history`` is the rate estimator's (``sensing.rate_step``), ``terms`` (7, N) gets
-    ``TERM_NAMES``.
+    ``history`` is the rate estimator's (``sensing.rate_step``), ``terms`` (8, N) gets
+    ``TERM_NAMES``, ``lagged`` (N,) is the lead-lag's state (``axis.rotor_lead_step``).
     """
     kp = gains[0, j]
     ki = gains[1, j]
@@ -91,11 +105,13 @@ def _pid_lane(angle, r0, r1, dt, integral, history, time_constant, gains, u_limi
     u_p = kp * e
     u_d = kd * de
     u_i = ki * integral[j]
-    u_raw = u_p + u_i + u_d
+    u_sum = u_p + u_i + u_d
+    u_raw = rotor_lead_step(u_sum, lagged, j, gains[4, j], gains[5, j], dt)
     u = saturate_one(u_raw, u_limit)
     saturated = u != u_raw
     # Conditional integration: no growth that pushes further past the limit, judged on the
-    # integral term plus a share of the rest; share 1 is the saturated command itself.
+    # integral term plus a share of the rest (u_p, u_d and the lead's transients); share 1
+    # is the saturated command itself.
     windup = share * u_raw + (1.0 - share) * u_i
     winding = abs(windup) > u_limit and e * windup > 0.0
     if dt > 0.0 and adapting and not winding:
@@ -105,8 +121,9 @@ def _pid_lane(angle, r0, r1, dt, integral, history, time_constant, gains, u_limi
     terms[2, j] = u_p
     terms[3, j] = ki * integral[j]
     terms[4, j] = u_d
-    terms[5, j] = u
-    terms[6, j] = 1.0 if saturated else 0.0
+    terms[5, j] = u_raw - u_sum
+    terms[6, j] = u
+    terms[7, j] = 1.0 if saturated else 0.0
 
 
 @kernel
@@ -114,22 +131,23 @@ def pid_views(pack):
     """
     Return an axis' buffer as ``_pid_lane`` takes it (``ControllerAxis``).
 
-    (integral, rate history, rate time constants, gains, u_limit, adapting, terms): views
-    into ``pack`` and its settings, made once per kernel call.
+    (integral, rate history, rate time constants, gains, u_limit, adapting, terms, lead
+    state): views into ``pack`` and its settings, made once per kernel call.
     """
     return (pack[_P_INTEGRAL], pack[_P_HISTORY:_P_TIME_CONSTANT], pack[_P_TIME_CONSTANT],
             pack[_P_GAINS:_P_TERMS], pack[_P_U_LIMIT, 0], pack[_P_ADAPTING, 0] != 0.0,
-            pack[_P_TERMS:_P_U_LIMIT])
+            pack[_P_TERMS:_P_U_LIMIT], pack[_P_LEAD])
 
 
 @kernel
 def pid_lanes(angle, r0, r1, r2, dt, pack):
     """Step every lane whose inputs are finite (``_pid_lane``); count the others in ``pack``."""
-    integral, history, time_constants, gains, u_limit, adapting, terms = pid_views(pack)
+    integral, history, time_constants, gains, u_limit, adapting, terms, lagged = \
+        pid_views(pack)
     for j in range(angle.shape[0]):
         if inputs_ok(angle[j], r0[j], r1[j], r2[j], dt):
             _pid_lane(angle[j], r0[j], r1[j], dt, integral, history, time_constants[j], gains,
-                      u_limit, adapting, terms, j)
+                      u_limit, adapting, terms, j, lagged)
         else:
             pack[_P_REJECTED, 0] += 1.0
 
@@ -142,9 +160,10 @@ def pid_one(angle, r0, r1, r2, dt, pack):
     A rejected sample is counted in ``pack`` and the last command held.
     """
     if inputs_ok(angle, r0, r1, r2, dt):
-        integral, history, time_constants, gains, u_limit, adapting, terms = pid_views(pack)
+        integral, history, time_constants, gains, u_limit, adapting, terms, lagged = \
+            pid_views(pack)
         _pid_lane(angle, r0, r1, dt, integral, history, time_constants[0], gains, u_limit,
-                  adapting, terms, 0)
+                  adapting, terms, 0, lagged)
     else:
         pack[_P_REJECTED, 0] += 1.0
     return pack[_P_U, 0]
@@ -178,6 +197,7 @@ class PidAxis(ControllerAxis):
 
     def _bind_states(self) -> None:
         self._integral = self._pack[_P_INTEGRAL]
+        self._lagged = self._pack[_P_LEAD]
 
     def _new_estimator(self) -> None:
         pack = self._pack
@@ -195,8 +215,9 @@ class PidAxis(ControllerAxis):
         self._integral[:] = value
 
     def reset(self) -> None:
-        """Zero the integral and the derivative filter."""
+        """Zero the integral, the derivative filter and the lead-lag's state."""
         self._integral[:] = 0.0
+        self._lagged[:] = 0.0
         self.rate.reset()
 
     def estimator(self):

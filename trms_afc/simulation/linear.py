@@ -11,8 +11,10 @@ its hover voltage (no wind, the yaw axis at rest, so the gyroscopic and centrifu
 The controller is the kernel's PID (``control.pid``): u = kp e + ki int(e) + kd (r' - v),
 v the rate estimate, a first-order low pass (the derivative cutoff) of the angle's rate;
 optionally with an acceleration term -kdd a (a the same low pass of psi''), the e'' that
-the AFC's s has and a PID has not. The sample, the hold and the command delay, (command_delay
-+ 1/2) control periods, enter as a first-order Pade approximation. With r = 0 the closed loop
+the AFC's s has and a PID has not; and the lead-lag (1 + rotor_lead p)/(1 +
+rotor_lead_filter p) on u if the gains have one (``axis.rotor_lead_step``). The sample, the
+hold and the command delay, (command_delay + 1/2) control periods, enter as a first-order
+Pade approximation. With r = 0 the closed loop
 is linear: its least damping ratio over the operating points says how oscillatory a
 controller of these gains is near hover, whatever excites it (the turbulence does). The yaw
 loop is linearised the same way (``axis_model``), with the pitch held.
@@ -46,8 +48,8 @@ from trms_afc.simulation.monte_carlo import draw_variants
 
 OPERATING_POINTS = (0.0, 0.2, 0.4)   # [rad] pitch, inside the Test 1-4 references
 # States of the closed loop: pitch, its rate, tau1, the integral of e, the rate and
-# acceleration estimates, the Pade state of the delay.
-N_STATES = 7
+# acceleration estimates, the Pade state of the delay, the lead-lag's lag of u.
+N_STATES = 8
 
 
 @dataclass(frozen=True)
@@ -91,19 +93,23 @@ def axis_model(axis: str, psi0: float, p: PlantParams) -> Tuple[float, ...]:
 def closed_loop_matrix(gains: PidAxisGains, psi0: float, p: PlantParams,
                        delay: LoopDelay = LoopDelay(), kdd: float = 0.0,
                        axis: str = 'pitch') -> np.ndarray:
-    """Return A (7 x 7) of x' = A x: ``axis`` under ``gains``, linearised at pitch ``psi0``."""
+    """Return A (8 x 8) of x' = A x: ``axis`` under ``gains``, linearised at pitch ``psi0``."""
     inertia, viscous, stiffness, dm, k, t0, t1 = axis_model(axis, psi0, p)
     tf = 1.0 / (2.0 * math.pi * gains.derivative_cutoff_hz)
     d = delay.seconds
+    ratio = gains.rotor_lead / gains.rotor_lead_filter
 
     def rhs(x):
-        angle, rate, tau, integral, v, a, w = x
+        angle, rate, tau, integral, v, a, w, lag = x
         acc = (dm * tau - stiffness * angle - viscous * rate) / inertia
         u = -gains.kp * angle + gains.ki * integral - gains.kd * v - kdd * a
+        # The lead-lag as the kernel writes it: ratio u + (1 - ratio) lag (without: u)
+        out = ratio * u + (1.0 - ratio) * lag if gains.rotor_lead else u
         # Pade (1 - s d/2) / (1 + s d/2) = -1 + 2 / (1 + s d/2)
-        applied = -u + 2.0 * w
+        applied = -out + 2.0 * w
         return np.array([rate, acc, (k * applied - t0 * tau) / t1, -angle,
-                         (rate - v) / tf, (acc - a) / tf, 2.0 * (u - w) / d])
+                         (rate - v) / tf, (acc - a) / tf, 2.0 * (out - w) / d,
+                         (u - lag) / gains.rotor_lead_filter])
 
     return np.column_stack([rhs(column) for column in np.eye(N_STATES)])
 
@@ -243,7 +249,7 @@ def damping_report(shipped: PidGains, box: Dict[str, Tuple[float, float]],
     p = plant_file.read(plant_path) if plant_path else PRESETS['paper']
     best, _ = most_damped(box, p, seed=seed, maxiter=maxiter)
     best_dd, _ = most_damped(dict(box, kdd=ACCELERATION_BOX), p, seed=seed, maxiter=maxiter)
-    # The gains outside the box (windup_share) stay the shipped pitch's.
+    # The gains outside the box (windup_share, the lead-lag) stay the shipped pitch's.
     damped = replace(shipped, pitch=replace(shipped.pitch, **best))
     rows = {'shipped': dict(gains=dict(shipped.pitch.__dict__),
                             **damping(shipped.pitch, p),

@@ -38,7 +38,8 @@ AFC, PID = 0, 1
 # Rows of the controllers' terms tables, by name so that they follow the terms' order.
 AFC_S, AFC_U_A, AFC_U_R, AFC_U_P, AFC_U_LEAD, AFC_U = (
     AFC_TERMS.index(name) for name in ('s', 'u_a', 'u_r', 'u_p', 'u_lead', 'u'))
-PID_U_P, PID_U_I, PID_U_D, PID_U = (PID_TERMS.index(name) for name in ('u_p', 'u_i', 'u_d', 'u'))
+PID_U_P, PID_U_I, PID_U_D, PID_U_LEAD, PID_U = (
+    PID_TERMS.index(name) for name in ('u_p', 'u_i', 'u_d', 'u_lead', 'u'))
 
 
 @kernel
@@ -62,13 +63,14 @@ def _axis_step(kind, afc, pid, angle, r0, r1, r2, dt, j):
         raw = (terms[AFC_U_A, j] + terms[AFC_U_R, j] + terms[AFC_U_P, j]
                + terms[AFC_U_LEAD, j])
         return terms[AFC_U, j], terms[AFC_S, j], rejected, math.isfinite(raw)
-    integral, history, time_constants, gains, u_limit, adapting, terms = pid
+    integral, history, time_constants, gains, u_limit, adapting, terms, lagged = pid
     if inputs_ok(angle, r0, r1, r2, dt):
         _pid_lane(angle, r0, r1, dt, integral, history, time_constants[j], gains, u_limit,
-                  adapting, terms, j)
+                  adapting, terms, j, lagged)
     else:
         rejected = 1
-    raw = terms[PID_U_P, j] + terms[PID_U_I, j] + terms[PID_U_D, j]
+    raw = (terms[PID_U_P, j] + terms[PID_U_I, j] + terms[PID_U_D, j]
+           + terms[PID_U_LEAD, j])
     return terms[PID_U, j], math.nan, rejected, math.isfinite(raw)
 
 

@@ -64,6 +64,9 @@ SPACE = {
 # and only when asked (``--with-windup-share``, round 11 of docs/tuning.md): both controllers
 # have this gain per axis, so both get the same two more dimensions.
 LINEAR_SPACE = {'windup_share': (0.0, 1.0)}
+# The PID's lead-lag, searched only when asked (``--with-rotor-lead``, round 12): the boxes
+# of the AFC's, whose search always has it.
+PID_LEAD_SPACE = {name: SPACE['afc'][name] for name in ('rotor_lead', 'rotor_lead_filter')}
 LINEAR_INIT_SPREAD = 0.25   # std of the first population around the start, in the share
 AXES = ('pitch', 'yaw')
 CHATTER_WEIGHT = 1e-4   # [rad per V/s]
@@ -127,10 +130,11 @@ def validation_scenarios(duration: float = 40.0) -> List[Scenario]:
     ]
 
 
-def gains_to_vector(kind: str, gains, with_share: bool = False) -> Dict[str, float]:
+def gains_to_vector(kind: str, gains, with_share: bool = False,
+                    with_lead: bool = False) -> Dict[str, float]:
     """Flatten the tuned entries of ``gains`` to {'pitch.lam': value, ...} (``keys``)."""
     return {key: getattr(getattr(gains, key.split('.', 1)[0]), key.split('.', 1)[1])
-            for key in keys(kind, with_share)}
+            for key in keys(kind, with_share, with_lead)}
 
 
 def vector_to_gains(kind: str, base, vector: Dict[str, object]):
@@ -169,19 +173,27 @@ def recorded_gains(path) -> Dict[str, object]:
     return out
 
 
-def keys(kind: str, with_share: bool = False) -> List[str]:
-    """Return the searched gains of ``kind`` in order ('pitch.lam', ...), shares last per axis."""
-    names = list(SPACE[kind]) + (list(LINEAR_SPACE) if with_share else [])
+def keys(kind: str, with_share: bool = False, with_lead: bool = False) -> List[str]:
+    """
+    Return the searched gains of ``kind`` in order ('pitch.lam', ...).
+
+    Per axis: ``SPACE``, then the PID's lead-lag (``with_lead``, PID only), then the share.
+    """
+    if with_lead and kind != 'pid':
+        raise ValueError('with_lead is for the PID: the AFC always searches its rotor lead')
+    names = (list(SPACE[kind]) + (list(PID_LEAD_SPACE) if with_lead else [])
+             + (list(LINEAR_SPACE) if with_share else []))
     return [f'{axis}.{name}' for axis in AXES for name in names]
 
 
 def search_box(kind: str, names: List[str]) -> List[tuple]:
-    """Return (low, high, on_log) per searched gain of ``names`` (``SPACE``, ``LINEAR_SPACE``)."""
+    """Return (low, high, on_log) per searched gain of ``names`` (every ``*SPACE``)."""
+    boxes = {**PID_LEAD_SPACE, **SPACE[kind]}
     out = []
     for key in names:
         name = key.split('.', 1)[1]
-        on_log = name in SPACE[kind]
-        out.append((*(SPACE[kind] if on_log else LINEAR_SPACE)[name], on_log))
+        on_log = name not in LINEAR_SPACE
+        out.append((*(boxes if on_log else LINEAR_SPACE)[name], on_log))
     return out
 
 
@@ -396,7 +408,8 @@ def gain_values(x: np.ndarray, on_log: np.ndarray) -> np.ndarray:
 def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: float = 25.0,
          workers: int = 2, log=print, plant: str = '', start_from: str = 'shipped',
          with_gust: bool = False, base=None, min_damping: Optional[float] = None,
-         damped_axes: str = 'both', damping_draws: int = 0, with_share: bool = False) -> dict:
+         damped_axes: str = 'both', damping_draws: int = 0, with_share: bool = False,
+         with_lead: bool = False) -> dict:
     """
     Run the procedure of the module docstring for ``kind``; return the record.
 
@@ -409,7 +422,7 @@ def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: 
     of ``damped_axes`` ('both' or 'pitch') must have, on the plant and on ``damping_draws``
     plants drawn around it (``damping_penalty``). ``generations``: default
     ``GENERATIONS[kind]``. ``with_share``: search each axis's ``windup_share`` too
-    (``LINEAR_SPACE``).
+    (``LINEAR_SPACE``); ``with_lead`` (PID only): its lead-lag too (``PID_LEAD_SPACE``).
     """
     if generations is None:
         generations = GENERATIONS[kind]
@@ -421,12 +434,12 @@ def tune(kind: str, generations: Optional[int] = None, seed: int = 0, duration: 
     params = plant_file.read(plant) if plant else PRESETS['paper']
     from scipy.optimize import differential_evolution
     base = base if base is not None else DEFAULTS[kind]()
-    names = keys(kind, with_share)
+    names = keys(kind, with_share, with_lead)
     box = search_box(kind, names)
     on_log = np.array([lg for _, _, lg in box])
     bounds = [(math.log(lo), math.log(hi)) if lg else (lo, hi) for lo, hi, lg in box]
     # Clipped into the box before the logarithm: a start gain may be 0 (a term off).
-    start_values = gains_to_vector(kind, base, with_share)
+    start_values = gains_to_vector(kind, base, with_share, with_lead)
     start = [(math.log if lg else float)(min(max(start_values[k], lo), hi))
              for k, (lo, hi, lg) in zip(names, box)]
     scenarios = on_plant(tuning_scenarios(duration, with_gust), plant)
@@ -523,6 +536,10 @@ def main(argv=None) -> int:
     parser.add_argument('--with-windup-share', action='store_true',
                         help="also search each axis's windup_share, in [0, 1] on its own "
                              'scale (round 11 of docs/tuning.md)')
+    parser.add_argument('--with-rotor-lead', action='store_true',
+                        help='PID only: also search its lead-lag (rotor_lead, '
+                             "rotor_lead_filter per axis, in the AFC's boxes; round 12 of "
+                             'docs/tuning.md)')
     parser.add_argument('--plant', default='', metavar='YAML',
                         help='tune on this plant file (trms_identify) instead of the paper '
                              'preset')
@@ -553,6 +570,9 @@ def main(argv=None) -> int:
         print(validation_markdown(rows), end='')
         return 0
     kinds = ['afc', 'pid'] if args.controller == 'both' else [args.controller]
+    if args.with_rotor_lead and kinds != ['pid']:
+        parser.error('--with-rotor-lead needs --controller pid: the AFC always searches its '
+                     'rotor lead')
     if args.min_damping is not None and kinds != ['pid']:
         parser.error('--min-damping needs --controller pid: it bounds the pitch loop of the PID')
     starts = {}
@@ -568,7 +588,8 @@ def main(argv=None) -> int:
                             with_gust=args.with_gust, base=starts.get(kind),
                             min_damping=args.min_damping, damped_axes=args.damped_axes,
                             damping_draws=args.damping_draws,
-                            with_share=args.with_windup_share)
+                            with_share=args.with_windup_share,
+                            with_lead=args.with_rotor_lead)
         r = record[kind]
         print(f'[{kind}] J {r["start_cost"]:.4f} -> {r["cost"]:.4f} in {r["evaluations"]} '
               f'evaluations, {r["wall_s"]:.0f} s')
