@@ -133,7 +133,7 @@
         kd: 15.5  # [0, 500]
         derivative_cutoff_hz: 9.62  # [0.1, 500]
         windup_share: 0.5  # [0, 1]
-        rotor_lead: 0.0  # [0, 5]
+        rotor_lead: 0.3  # [0, 5]
         rotor_lead_filter: 0.1  # [0.005, 5]
       yaw:
         kp: 10.5  # [0, 500]
@@ -141,7 +141,7 @@
         kd: 11.9  # [0, 500]
         derivative_cutoff_hz: 1.69  # [0.1, 500]
         windup_share: 1.0  # [0, 1]
-        rotor_lead: 0.0  # [0, 5]
+        rotor_lead: 0.25  # [0, 5]
         rotor_lead_filter: 0.1  # [0.005, 5]
 /**/reference_generator:
   ros__parameters:

@@ -42,13 +42,14 @@ def test_every_afc_record_in_docs_says_its_rotor_lead_and_windup_share():
     assert checked >= 20
 
 
-def test_every_pid_record_in_docs_says_its_windup_share():
-    # As above: PID records made before its windup_share existed say 1, the rule they were
-    # made with, or they would fly with the shipped pitch share (0.5).
+def test_every_pid_record_in_docs_says_its_windup_share_and_rotor_lead():
+    # As above: PID records made before its windup_share and lead existed say 1 and 0, the
+    # PID they were made with, or they would fly with the shipped share (0.5) and lead.
     docs = Path(__file__).resolve().parent.parent / 'docs'
     checked = 0
     for path in sorted(docs.glob('*.json')):
         for axis, gains in read_record(path).get('pid', {}).items():
             assert 'windup_share' in gains, f'{path.name}: pid.{axis}'
+            assert 'rotor_lead' in gains, f'{path.name}: pid.{axis}'
             checked += 1
     assert checked >= 40
