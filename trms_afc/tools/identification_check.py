@@ -13,6 +13,7 @@ from the simulated driver, and ``trms_identify`` reads it.
 """
 
 import argparse
+from dataclasses import replace
 import json
 import os
 from pathlib import Path
@@ -23,6 +24,7 @@ import time
 import numpy as np
 import yaml
 
+from trms_afc.control import pid
 from trms_afc.control.reference import ReferenceSpec
 from trms_afc.physics import plant_file
 from trms_afc.physics.plant import make_params
@@ -36,6 +38,22 @@ DRAWN = ('k1', 'k2', 'T11', 'T21', 'Mg', 'B1psi', 'B1phi', 'kc', 'a1', 'b1', 'a2
 # The excitation of the README and of trms_identify's help.
 EXCITATION = {'pitch': ReferenceSpec('multisine', 0.25, 30.0, 0.1, 0.0),
               'yaw': ReferenceSpec('multisine', 1.0, 37.5, 0.0, 0.0)}
+# The excitation is flown by the shipped PID without its rotor lead (round 12 of
+# docs/tuning.md), as the PID flew it before: the lead tracks the multisine so smoothly that
+# the tail is at its limit far less of the time (1-20 % of the three ROS draws, against
+# 3-49 % without), and the tail's quadratic thrust, the cable and the yaw offset can no
+# longer be told apart (through ROS 1 of 3 draws within every tolerance with the lead, 3 of
+# 3 without).
+EXCITATION_LEAD_OFF = {f'pid.{axis}.rotor_lead': 0.0 for axis in ('pitch', 'yaw')}
+
+
+def excitation_gains() -> pid.PidGains:
+    """Return the PID gains that fly the excitation: the shipped ones, the lead off."""
+    g = pid.default_gains()
+    return pid.PidGains(**{axis: replace(getattr(g, axis), rotor_lead=0.0)
+                           for axis in ('pitch', 'yaw')})
+
+
 # Tolerances (issue 16): motor lags and the linear thrust per volt (the motor gains as far
 # as they can be told from the thrust curve) 5 %; the other parameters 10 %; the pitch
 # offset 2 mrad; the yaw offset, seen only through the small cable torque, 20 mrad.
@@ -94,6 +112,7 @@ def errors(true, fitted):
 def record_sim(truth, offsets, seed: int, duration: float = 60.0) -> ident.Record:
     """Record the excitation on ``truth`` with the closed loop (rig sensing), offsets added."""
     sc = Scenario(name='identification', duration=duration, controllers=['pid'],
+                  pid_gains=excitation_gains(),
                   reference_pitch=EXCITATION['pitch'], reference_yaw=EXCITATION['yaw'],
                   plant_overrides={n: getattr(truth, n) for n in DRAWN + ('Kcable',)},
                   seed=seed)
@@ -108,6 +127,8 @@ def bringup_command(plant_path: Path, out: Path, duration: float = 60.0):
     cmd = [sys.executable, '-m', 'trms_afc.tools.bringup', '--controller', 'pid', '--no-wind',
            '--duration', str(duration), '--out', str(out), '--quiet',
            '--set', f'trms_driver:plant_file={plant_path}']
+    for name, value in EXCITATION_LEAD_OFF.items():
+        cmd += ['--set', f'afc_controller:{name}={value}']
     for axis, spec in EXCITATION.items():
         cmd += [f'--{axis}-kind', spec.kind, f'--{axis}-amplitude', str(spec.amplitude),
                 f'--{axis}-period', str(spec.period), f'--{axis}-offset', str(spec.offset),
