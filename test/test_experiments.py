@@ -248,6 +248,12 @@ def test_trms_tune_can_start_from_a_uniform_draw_over_the_box(tmp_path):
         tuning.tune('pid', generations=1, start_from='random')
 
 
+# The shipped PID without its rotor lead: the gains these PIDs of rounds 5 and 6 flew with
+# (``tuning.keys`` has no lead, so the lead comes from the base).
+LEADLESS = pid.PidGains(**{axis: replace(getattr(pid.default_gains(), axis), rotor_lead=0.0)
+                           for axis in ('pitch', 'yaw')})
+
+
 def test_a_pid_whose_pitch_loop_is_too_little_damped_pays_for_it():
     from trms_afc.physics.plant import PRESETS
     from trms_afc.simulation import linear
@@ -261,10 +267,14 @@ def test_a_pid_whose_pitch_loop_is_too_little_damped_pays_for_it():
     paper = PRESETS['paper']
     zeta = linear.damping(round5, paper)['zeta']
     assert zeta < 0.0
-    paid = tuning.damping_penalty(values, names, 0.0, paper)
+    paid = tuning.damping_penalty(values, names, 0.0, paper, LEADLESS)
     assert paid[0] == pytest.approx(1.0 - 10.0 * zeta) and paid[1] == 0.0
     # more than any candidate that flies costs: a damped loop always wins
     assert paid[0] > 1.0
+    # the lead-lag is part of the loop the penalty judges: the shipped lead damps round 5
+    with_lead = tuning.damping_penalty(values, names, 0.0, paper, pid.default_gains())
+    assert with_lead[0] == 0.0
+    assert linear.damping(replace(round5, rotor_lead=0.3), paper)['zeta'] > 0.0
 
 
 def test_trms_tune_min_damping_bounds_the_pid_it_finds(tmp_path, capsys):
@@ -296,15 +306,16 @@ def test_the_damping_penalty_takes_the_least_damped_of_the_axes_asked_for():
     pitch = linear.damping(round6.pitch, paper)['zeta']
     yaw = linear.damping(round6.yaw, paper, axis='yaw')['zeta']
     assert yaw < 0.05 <= pitch
-    assert tuning.damping_penalty(values, names, 0.05, paper, axes='pitch')[0] == 0.0
-    both = tuning.damping_penalty(values, names, 0.05, paper, axes='both')[0]
+    assert tuning.damping_penalty(values, names, 0.05, paper, LEADLESS, axes='pitch')[0] == 0.0
+    both = tuning.damping_penalty(values, names, 0.05, paper, LEADLESS, axes='both')[0]
     assert both == pytest.approx(1.0 + 10.0 * (0.05 - yaw))
     # held on drawn plants too, it pays for the least damped loop on any of them
     plants = tuning.damping_plants(paper, 5)
     assert len(plants) == 6 and plants[0] is paper
     worst = min(linear.damping(getattr(round6, a), q, axis=a)['zeta']
                 for a in ('pitch', 'yaw') for q in plants)
-    drawn = tuning.damping_penalty(values, names, 0.05, paper, axes='both', draws=5)[0]
+    drawn = tuning.damping_penalty(values, names, 0.05, paper, LEADLESS, axes='both',
+                                   draws=5)[0]
     assert worst < yaw and drawn == pytest.approx(1.0 + 10.0 * (0.05 - worst))
 
 
