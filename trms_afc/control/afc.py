@@ -47,6 +47,8 @@ from trms_afc.base.jit import kernel
 from trms_afc.control.axis import check_gains
 from trms_afc.control.axis import ControllerAxis
 from trms_afc.control.axis import inputs_ok
+from trms_afc.control.axis import rotor_lead_field
+from trms_afc.control.axis import rotor_lead_filter_field
 from trms_afc.control.axis import rotor_lead_step
 from trms_afc.control.axis import TwoAxisController
 from trms_afc.control.observer import AccelerationObserver
@@ -103,13 +105,12 @@ class AfcAxisGains:
     e_max: float = ranged(10.0, 0.01, 10.0,
                           'bound on e in s (not in the paper): a large error asks for a '
                           'bounded approach rate [rad]')
-    rotor_lead: float = ranged(0.0, 0.0, 5.0,
-                               'lead time of the lead-lag on the command that offsets part of '
-                               'the rotor lag (not in the paper); 0 switches it off [s]')
-    rotor_lead_filter: float = ranged(0.1, 0.005, 5.0,
-                                      'time constant of the pole of that lead-lag: the '
-                                      'command is amplified at most rotor_lead / '
-                                      'rotor_lead_filter times [s]')
+    rotor_lead: float = rotor_lead_field('lead time of the lead-lag on the command that '
+                                         'offsets part of the rotor lag (not in the '
+                                         'paper); 0 switches it off [s]')
+    rotor_lead_filter: float = rotor_lead_filter_field(
+        'time constant of the pole of that lead-lag: the command is amplified at most '
+        'rotor_lead / rotor_lead_filter times [s]')
     windup_share: float = ranged(1.0, 0.0, 1.0,
                                  'anti-windup: the adaptation stops while u_a + u_r + '
                                  'windup_share * (the rest of the command) is past the '

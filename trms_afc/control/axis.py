@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from trms_afc.base.fields import ranged
 from trms_afc.base.jit import kernel
 from trms_afc.base.lanes import lane_count
 from trms_afc.base.lanes import table as gains_table
@@ -210,6 +211,16 @@ def inputs_ok(angle, r0, r1, r2, dt):
     """
     return (math.isfinite(angle) and math.isfinite(r0) and math.isfinite(r1)
             and math.isfinite(r2) and math.isfinite(dt) and dt >= 0.0)
+
+
+def rotor_lead_field(description: str):
+    """Return a controller's ``rotor_lead`` gain [s] (``rotor_lead_step``; 0: no stage)."""
+    return ranged(0.0, 0.0, 5.0, description)
+
+
+def rotor_lead_filter_field(description: str):
+    """Return a controller's ``rotor_lead_filter`` gain [s] (``rotor_lead_step``)."""
+    return ranged(0.1, 0.005, 5.0, description)
 
 
 @kernel

@@ -21,6 +21,8 @@ from trms_afc.base.jit import kernel
 from trms_afc.control.axis import check_gains
 from trms_afc.control.axis import ControllerAxis
 from trms_afc.control.axis import inputs_ok
+from trms_afc.control.axis import rotor_lead_field
+from trms_afc.control.axis import rotor_lead_filter_field
 from trms_afc.control.axis import rotor_lead_step
 from trms_afc.control.axis import TwoAxisController
 from trms_afc.physics.plant import saturate_one
@@ -41,13 +43,11 @@ class PidAxisGains:
                                  'anti-windup: the integral stops while u_i + windup_share * '
                                  '(u_p + u_d) is past the voltage limit in the direction e '
                                  'asks; 1: the whole command, 0: the integral term alone')
-    rotor_lead: float = ranged(0.0, 0.0, 5.0,
-                               'lead of the lead-lag on the command before saturation [s]; '
-                               '0: none')
-    rotor_lead_filter: float = ranged(0.1, 0.005, 5.0,
-                                      'filter time constant of that lead-lag [s]: the '
-                                      'command is amplified at most rotor_lead / '
-                                      'rotor_lead_filter times')
+    rotor_lead: float = rotor_lead_field('lead of the lead-lag on the command before '
+                                         "saturation (the AFC's stage) [s]; 0: none")
+    rotor_lead_filter: float = rotor_lead_filter_field(
+        'filter time constant of that lead-lag [s]: the command is amplified at most '
+        'rotor_lead / rotor_lead_filter times')
 
     def validate(self, axis: str = 'axis') -> None:
         """Raise ValueError naming the first bad gain."""
