@@ -250,8 +250,7 @@ def test_trms_tune_can_start_from_a_uniform_draw_over_the_box(tmp_path):
 
 # The shipped PID without its rotor lead: the gains these PIDs of rounds 5 and 6 flew with
 # (``tuning.keys`` has no lead, so the lead comes from the base).
-LEADLESS = pid.PidGains(**{axis: replace(getattr(pid.default_gains(), axis), rotor_lead=0.0)
-                           for axis in ('pitch', 'yaw')})
+LEADLESS = pid.without_lead(pid.default_gains())
 
 
 def test_a_pid_whose_pitch_loop_is_too_little_damped_pays_for_it():

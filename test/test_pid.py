@@ -204,3 +204,12 @@ def test_lanes_pid_equals_one_pid_per_lane():
             assert terms.u[i] == pytest.approx(one.u, rel=1e-12, abs=1e-15)
     assert batch.rejected_inputs == 1
     np.testing.assert_allclose(batch.integral, [a.integral for a in singles], rtol=1e-12)
+
+
+def test_without_lead_switches_off_only_the_lead():
+    shipped = pid.default_gains()
+    plain = pid.without_lead(shipped)
+    for axis in ('pitch', 'yaw'):
+        assert getattr(plain, axis).rotor_lead == 0.0
+        assert replace(getattr(plain, axis), rotor_lead=getattr(shipped, axis).rotor_lead) \
+            == getattr(shipped, axis)

@@ -14,6 +14,7 @@ Built with ``lanes=N`` an axis steps N independent copies on (N,) arrays (``trms
 """
 
 from dataclasses import dataclass
+from dataclasses import replace
 
 from trms_afc.base.fields import check
 from trms_afc.base.fields import ranged
@@ -251,6 +252,12 @@ def default_gains() -> PidGains:
                            windup_share=0.5, rotor_lead=0.3, rotor_lead_filter=0.1),
         yaw=PidAxisGains(kp=10.5, ki=24.6, kd=11.9, derivative_cutoff_hz=1.69,
                          windup_share=1.0, rotor_lead=0.25, rotor_lead_filter=0.1))
+
+
+def without_lead(gains: PidGains) -> PidGains:
+    """Return ``gains`` with both axes' lead-lag off (``rotor_lead`` 0): a plain PID."""
+    return PidGains(pitch=replace(gains.pitch, rotor_lead=0.0),
+                    yaw=replace(gains.yaw, rotor_lead=0.0))
 
 
 class PidTwoAxisController(TwoAxisController):

@@ -13,7 +13,6 @@ from the simulated driver, and ``trms_identify`` reads it.
 """
 
 import argparse
-from dataclasses import replace
 import json
 import os
 from pathlib import Path
@@ -49,9 +48,7 @@ EXCITATION_LEAD_OFF = {f'pid.{axis}.rotor_lead': 0.0 for axis in ('pitch', 'yaw'
 
 def excitation_gains() -> pid.PidGains:
     """Return the PID gains that fly the excitation: the shipped ones, the lead off."""
-    g = pid.default_gains()
-    return pid.PidGains(**{axis: replace(getattr(g, axis), rotor_lead=0.0)
-                           for axis in ('pitch', 'yaw')})
+    return pid.without_lead(pid.default_gains())
 
 
 # Tolerances (issue 16): motor lags and the linear thrust per volt (the motor gains as far
