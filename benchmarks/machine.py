@@ -1,9 +1,14 @@
 """Describe the machine a benchmark ran on: CPU, cores, load, Python and library versions."""
 
 import os
+from pathlib import Path
 import platform
+import subprocess
 import sys
 from typing import Dict
+from typing import Optional
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 def cpu_model() -> str:
@@ -47,6 +52,24 @@ def _dist_version(name: str) -> str:
         except metadata.PackageNotFoundError:
             continue
     return 'unknown'
+
+
+def source_revision() -> Optional[Dict[str, object]]:
+    """
+    Return the commit the benchmarks ran from and whether its tree had local changes.
+
+    None outside a git checkout (an installed copy): a README figure can then not be tied
+    to a commit, and the report says so.
+    """
+    def git(*args):
+        return subprocess.run(('git', '-C', str(REPO)) + args, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+    try:
+        commit = git('rev-parse', '--short', 'HEAD')
+        modified = bool(git('status', '--porcelain', '--untracked-files=no'))
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {'commit': commit, 'modified': modified}
 
 
 def describe() -> Dict[str, object]:

@@ -84,12 +84,23 @@ def _machine(doc: Dict[str, object]) -> List[str]:
         f'{v["python"]}, numpy {v["numpy"]}, scipy {v["scipy"]}, python-control '
         f'{v["control"]}, simple-pid {v["simple-pid"]}, rclpy {v["rclpy"]}.',
         '',
-        f'Run: `{doc["meta"]["command"]}` on {doc["meta"]["started"]}, '
+        f'Run: `{doc["meta"]["command"]}` {_source(doc["meta"])} on {doc["meta"]["started"]}, '
         f'{doc["meta"]["wall_time_s"]:.0f} s in all; load average (1/5/15 min) '
         f'{" / ".join(str(x) for x in load)} at the start, '
         f'{" / ".join(str(x) for x in load_end)} at the end'
         f'{"; QUICK (smoke-test) sizes, not benchmark numbers" if doc["meta"]["quick"] else ""}.',
     ]
+
+
+def _source(meta) -> str:
+    """Say which commit ran (older results.json have no ``source``)."""
+    if 'source' not in meta:
+        return ''
+    source = meta['source']
+    if source is None:
+        return 'outside a git checkout'
+    changes = ' with local changes' if source['modified'] else ''
+    return f'at commit {source["commit"]}{changes}'
 
 
 def _goals(doc) -> List[str]:

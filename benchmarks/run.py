@@ -16,7 +16,8 @@ machine: every timing is wall-clock, and the load average at start and end is re
 
 ``results.json``::
 
-    {"meta": {"command", "started", "wall_time_s", "quick", "machine": {"cpu_model",
+    {"meta": {"command", "started", "wall_time_s", "quick", "source": {"commit",
+              "modified"} or null, "machine": {"cpu_model",
               "logical_cores", "usable_cores", "platform", "versions", ...},
               "load_average_start", "load_average_end"},
      "control_step": {"rows": {"afc", "afc_one_axis", "pid", "simple_pid", "timer_overhead",
@@ -114,7 +115,7 @@ def main(argv=None) -> int:
     started = datetime.datetime.now().astimezone().isoformat(timespec='seconds')
     doc = {'meta': {'command': ' '.join(['python -m benchmarks.run'] + list(
         sys.argv[1:] if argv is None else argv)), 'started': started, 'quick': args.quick,
-        'parts': parts, 'machine': machine.describe(),
+        'parts': parts, 'machine': machine.describe(), 'source': machine.source_revision(),
         'load_average_start': machine.load_average()}}
     t0 = time.perf_counter()
     for part in parts:

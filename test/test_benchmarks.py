@@ -9,6 +9,7 @@ nothing, and this machine is shared).
 import json
 import os
 from pathlib import Path
+import shutil
 import subprocess
 import sys
 
@@ -20,6 +21,8 @@ if str(REPO) not in sys.path:
 
 from benchmarks import compare  # noqa: E402  (after the path fix-up above)
 from benchmarks import lane_cost  # noqa: E402
+from benchmarks import machine  # noqa: E402
+from benchmarks import report  # noqa: E402
 from benchmarks import ros_loop  # noqa: E402
 from benchmarks import run as bench_run  # noqa: E402
 
@@ -48,6 +51,29 @@ def test_meta_names_the_machine(quick_results):
     for name in ('python', 'numpy', 'control', 'simple-pid'):
         assert m['versions'][name] not in ('', 'not installed'), name
     assert m['cpu_model'] in md and m['versions']['numpy'] in md
+
+
+@pytest.mark.skipif(shutil.which('git') is None or not (REPO / '.git').exists(),
+                    reason='the checkout has no git history to name a commit from')
+def test_meta_names_the_commit(quick_results):
+    doc, md = quick_results
+    head = subprocess.run(['git', '-C', str(REPO), 'rev-parse', '--short', 'HEAD'],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    assert doc['meta']['source']['commit'] == head
+    assert isinstance(doc['meta']['source']['modified'], bool)
+    assert f'at commit {head}' in md
+
+
+def test_report_says_where_the_commit_is_unknown():
+    assert report._source({}) == ''        # a results.json from before the field
+    assert report._source({'source': None}) == 'outside a git checkout'
+    assert report._source({'source': {'commit': 'abc1234', 'modified': True}}) == \
+        'at commit abc1234 with local changes'
+
+
+def test_source_revision_outside_a_checkout(tmp_path, monkeypatch):
+    monkeypatch.setattr(machine, 'REPO', tmp_path)
+    assert machine.source_revision() is None
 
 
 def test_control_step_rows(quick_results):
