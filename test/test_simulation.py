@@ -8,7 +8,9 @@ import pytest
 
 from trms_afc.base.fields import spec
 from trms_afc.control.reference import ReferenceSpec
+from trms_afc.simulation.closed_loop import accumulate
 from trms_afc.simulation.closed_loop import at_limit
+from trms_afc.simulation.closed_loop import finish
 from trms_afc.simulation.closed_loop import fold_recovery
 from trms_afc.simulation.closed_loop import metrics
 from trms_afc.simulation.closed_loop import RecoveryWatch
@@ -73,6 +75,35 @@ def test_metrics_on_hand_made_series():
     assert m['saturation_tail'] == pytest.approx(0.25)
     assert m['max_abs_u'] == pytest.approx(2.5)
     assert m['finite'] is True
+
+
+def test_mean_error_and_command_variation_per_axis():
+    series = _series(
+        4,
+        raw_pitch=np.array([0.3, 0.1, 0.1, 0.3]),
+        pitch=np.array([0.0, 0.0, 0.2, 0.2]),
+        raw_yaw=np.zeros(4),
+        yaw=np.array([0.1, 0.1, 0.1, 0.1]),
+        u_main=np.array([0.0, 1.0, 0.0, 1.0]),
+        u_tail=np.array([2.0, 2.0, 2.5, 2.5]),
+    )
+    m = metrics(series, 0.5, 2.5)
+    # Raw errors: pitch (0.3, 0.1, -0.1, 0.1), yaw -0.1 throughout: offsets, signed.
+    assert m['mean_error_raw_pitch'] == pytest.approx(0.1)
+    assert m['mean_error_raw_yaw'] == pytest.approx(-0.1)
+    # |du| main (1, 1, 1), tail (0, 0.5, 0) over 3 steps of 0.5 s.
+    assert m['control_variation_main'] == pytest.approx(1.0 / 0.5)
+    assert m['control_variation_tail'] == pytest.approx(0.5 / 3 / 0.5)
+    assert m['control_variation'] == pytest.approx(
+        m['control_variation_main'] + m['control_variation_tail'])
+    # Folded in stretches (as a batch logs them), the same figures.
+    sums = None
+    for part in (slice(0, 1), slice(1, 3), slice(3, 4)):
+        sums = accumulate(sums, {k: v[part] for k, v in series.items()}, 2.5)
+    chunked = finish(sums, 0.5)
+    for key in ('mean_error_raw_pitch', 'mean_error_raw_yaw', 'control_variation_main',
+                'control_variation_tail'):
+        assert chunked[key] == pytest.approx(m[key]), key
 
 
 def test_shaping_metrics_are_the_shaped_reference_against_the_raw_one():

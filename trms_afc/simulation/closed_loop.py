@@ -218,6 +218,7 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
         'max_e1': np.max(np.abs(e1), axis=0), 'max_e2': np.max(np.abs(e2), axis=0),
         'max_euclid': np.max(euclid, axis=0),
         'r1': np.sum(r1 * r1, axis=0), 'r2': np.sum(r2 * r2, axis=0),
+        'bias1': np.sum(r1, axis=0), 'bias2': np.sum(r2, axis=0),
         'raw': np.sum(raw * raw, axis=0), 'max_raw': np.max(raw, axis=0),
         'f1': np.sum(f1 * f1, axis=0), 'f2': np.sum(f2 * f2, axis=0),
         'energy': np.sum(u1 * u1 + u2 * u2, axis=0),
@@ -243,9 +244,9 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
     if sums is None:
         return part
     out = dict(part)
-    for key in ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'raw', 'f1', 'f2', 'energy',
-                'var1', 'var2', 'sat1', 'sat2') + (('at_limit',) if recovery is not None
-                                                   else ()):
+    for key in ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'bias1', 'bias2', 'raw', 'f1',
+                'f2', 'energy', 'var1', 'var2', 'sat1', 'sat2') + (
+                    ('at_limit',) if recovery is not None else ()):
         out[key] = sums[key] + part[key]
     for key in ('max_e1', 'max_e2', 'max_euclid', 'max_raw', 'max_u'):
         out[key] = np.maximum(sums[key], part[key])
@@ -268,6 +269,10 @@ def finish(sums: dict, dt: float) -> Dict[str, float]:
         'rmse_raw_pitch': np.sqrt(sums['r1'] / n),
         'rmse_raw_yaw': np.sqrt(sums['r2'] / n),
         'max_error_raw': sums['max_raw'],
+        # Signed mean of the raw-reference error per axis [rad]: a steady offset (a loop
+        # short of authority, or one without integral action) shows here and not in RMSE.
+        'mean_error_raw_pitch': sums['bias1'] / n,
+        'mean_error_raw_yaw': sums['bias2'] / n,
         # The shaped reference against the raw one: the raw-reference RMSE of a controller
         # that followed its shaped reference exactly, the same for both controllers.
         'rmse_shaping': np.sqrt((sums['f1'] + sums['f2']) / n),
@@ -284,6 +289,11 @@ def finish(sums: dict, dt: float) -> Dict[str, float]:
         # Mean |du/dt| of both motors [V/s]: how much a controller chatters on sensor noise.
         'control_variation': ((sums['var1'] / m + sums['var2'] / m) / dt if m > 0
                               else np.zeros_like(sums['var1'])),
+        # The same per motor: a busy command near the limit loses thrust to clipping.
+        'control_variation_main': (sums['var1'] / m / dt if m > 0
+                                   else np.zeros_like(sums['var1'])),
+        'control_variation_tail': (sums['var2'] / m / dt if m > 0
+                                   else np.zeros_like(sums['var2'])),
         'saturation_main': sums['sat1'] / n,
         'saturation_tail': sums['sat2'] / n,
         'max_abs_u': sums['max_u'],

@@ -19,13 +19,17 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
      "runs": [{"scenario", "controller", "ideal_sensing", "wall_time_s",
                "metrics": {"rmse_raw", "rmse_raw_pitch", "rmse_raw_yaw", "max_error_raw"
                            (against the raw reference: the headline),
+                           "mean_error_raw_pitch", "mean_error_raw_yaw" [rad] (signed
+                           mean: a steady offset),
                            "rmse_shaping", "rmse_shaping_pitch", "rmse_shaping_yaw" (the
                            shaped reference against the raw one: what exact tracking of
                            the shaped reference would score),
                            "rmse_pitch", "rmse_yaw", "rmse" (RMS of the Euclidean error),
                            "max_error_pitch", "max_error_yaw", "max_error" [rad]
                            (against the shaped reference),
-                           "energy" [V^2 s], "saturation_main", "saturation_tail"
+                           "energy" [V^2 s], "control_variation" [V/s] (mean |du/dt|,
+                           both motors), "control_variation_main", "control_variation_tail",
+                           "saturation_main", "saturation_tail"
                            (fraction of time at the limit), "max_abs_u" [V], "finite",
                            "recovery_s" (overload scenarios; null: never back),
                            "first_return_s" (the same without the hold: the first
