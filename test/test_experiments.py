@@ -504,6 +504,35 @@ def test_trms_experiments_takes_one_record_per_controller(tmp_path, monkeypatch,
     assert not seen
 
 
+def test_trms_experiments_sets_single_gains_over_a_record(tmp_path, monkeypatch, capsys):
+    record = tmp_path / 'pid.json'
+    record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 3.5}}}}))
+    seen = []
+    monkeypatch.setattr(experiments, 'run_all',
+                        lambda scenarios, **k: (seen.extend(scenarios), ([], []))[1])
+    monkeypatch.setattr(experiments, 'write_outputs', lambda *a, **k: None)
+    monkeypatch.setattr(experiments, 'markdown', lambda *a, **k: '')
+    assert experiments.main(['--gains', str(record), '--set', 'afc.yaw.gamma=10',
+                             '--set', 'pid.yaw.ki=40', '--out', str(tmp_path / 'o')]) == 0
+    shipped = closed_loop.afc.default_gains()
+    assert seen and all(sc.afc_gains.yaw.gamma == 10.0 and sc.afc_gains.pitch == shipped.pitch
+                        and sc.afc_gains.yaw.lam == shipped.yaw.lam
+                        and sc.pid_gains.pitch.kp == 3.5 and sc.pid_gains.yaw.ki == 40.0
+                        for sc in seen)
+    seen.clear()
+    for bad, says in (('afc.yaw.gamma', 'CONTROLLER.AXIS.GAIN=VALUE'),
+                      ('afc.gamma=1', 'CONTROLLER.AXIS.GAIN=VALUE'),
+                      ('afc.yaw.gamma=fast', "'afc.yaw.gamma=fast'"),
+                      ('afc.yaw.gama=1', 'gama'),
+                      ('afc.roll.gamma=1', 'unknown axis roll'),
+                      ('lqr.yaw.q=1', "unknown controller 'lqr'"),
+                      ('afc.yaw.gamma=-1', 'gamma'),
+                      ('pid.pitch.kp=nan', 'kp')):
+        assert experiments.main(['--set', bad]) == 2, bad
+        assert says in capsys.readouterr().err, bad
+    assert not seen
+
+
 _HELD_OUT = tuning.validation_scenarios
 
 

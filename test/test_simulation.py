@@ -77,7 +77,7 @@ def test_metrics_on_hand_made_series():
     assert m['finite'] is True
 
 
-def test_mean_error_and_command_variation_per_axis():
+def test_mean_error_and_command_spread_per_axis():
     series = _series(
         4,
         raw_pitch=np.array([0.3, 0.1, 0.1, 0.3]),
@@ -91,18 +91,16 @@ def test_mean_error_and_command_variation_per_axis():
     # Raw errors: pitch (0.3, 0.1, -0.1, 0.1), yaw -0.1 throughout: offsets, signed.
     assert m['mean_error_raw_pitch'] == pytest.approx(0.1)
     assert m['mean_error_raw_yaw'] == pytest.approx(-0.1)
-    # |du| main (1, 1, 1), tail (0, 0.5, 0) over 3 steps of 0.5 s.
-    assert m['control_variation_main'] == pytest.approx(1.0 / 0.5)
-    assert m['control_variation_tail'] == pytest.approx(0.5 / 3 / 0.5)
-    assert m['control_variation'] == pytest.approx(
-        m['control_variation_main'] + m['control_variation_tail'])
+    # Main (0, 1, 0, 1): mean 0.5, spread 0.5; tail (2, 2, 2.5, 2.5): mean 2.25, spread 0.25.
+    assert m['command_sd_main'] == pytest.approx(0.5)
+    assert m['command_sd_tail'] == pytest.approx(0.25)
     # Folded in stretches (as a batch logs them), the same figures.
     sums = None
     for part in (slice(0, 1), slice(1, 3), slice(3, 4)):
         sums = accumulate(sums, {k: v[part] for k, v in series.items()}, 2.5)
     chunked = finish(sums, 0.5)
-    for key in ('mean_error_raw_pitch', 'mean_error_raw_yaw', 'control_variation_main',
-                'control_variation_tail'):
+    for key in ('mean_error_raw_pitch', 'mean_error_raw_yaw', 'command_sd_main',
+                'command_sd_tail'):
         assert chunked[key] == pytest.approx(m[key]), key
 
 

@@ -87,8 +87,11 @@ class Scenario:
                                                       'uniform +/- this fraction')
 
     def gains_for(self, kind: str):
-        """Return the gains of controller ``kind`` in this scenario."""
-        return {'afc': self.afc_gains, 'pid': self.pid_gains}[kind]
+        """Return the gains of controller ``kind`` in this scenario (ValueError if unknown)."""
+        known = {'afc': self.afc_gains, 'pid': self.pid_gains}
+        if kind not in known:
+            raise ValueError(f'unknown controller {kind!r} (known: {", ".join(known)})')
+        return known[kind]
 
 
 @dataclass
@@ -222,6 +225,8 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
         'raw': np.sum(raw * raw, axis=0), 'max_raw': np.max(raw, axis=0),
         'f1': np.sum(f1 * f1, axis=0), 'f2': np.sum(f2 * f2, axis=0),
         'energy': np.sum(u1 * u1 + u2 * u2, axis=0),
+        'usum1': np.sum(u1, axis=0), 'usum2': np.sum(u2, axis=0),
+        'usq1': np.sum(u1 * u1, axis=0), 'usq2': np.sum(u2 * u2, axis=0),
         'var1': np.sum(np.abs(np.diff(d1, axis=0)), axis=0),
         'var2': np.sum(np.abs(np.diff(d2, axis=0)), axis=0),
         'sat1': np.count_nonzero(np.abs(u1) >= u_limit - tol, axis=0),
@@ -245,7 +250,8 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
         return part
     out = dict(part)
     for key in ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'bias1', 'bias2', 'raw', 'f1',
-                'f2', 'energy', 'var1', 'var2', 'sat1', 'sat2') + (
+                'f2', 'energy', 'usum1', 'usum2', 'usq1', 'usq2', 'var1', 'var2', 'sat1',
+                'sat2') + (
                     ('at_limit',) if recovery is not None else ()):
         out[key] = sums[key] + part[key]
     for key in ('max_e1', 'max_e2', 'max_euclid', 'max_raw', 'max_u'):
@@ -257,6 +263,12 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
 def _value(x):
     x = np.asarray(x)
     return x.item() if x.ndim == 0 else x
+
+
+def _spread(total, squares, n):
+    """Return the standard deviation from a sum and a sum of squares (NaN if not finite)."""
+    with np.errstate(invalid='ignore'):
+        return np.sqrt(np.maximum(squares / n - (total / n) ** 2, 0.0))
 
 
 def finish(sums: dict, dt: float) -> Dict[str, float]:
@@ -289,11 +301,10 @@ def finish(sums: dict, dt: float) -> Dict[str, float]:
         # Mean |du/dt| of both motors [V/s]: how much a controller chatters on sensor noise.
         'control_variation': ((sums['var1'] / m + sums['var2'] / m) / dt if m > 0
                               else np.zeros_like(sums['var1'])),
-        # The same per motor: a busy command near the limit loses thrust to clipping.
-        'control_variation_main': (sums['var1'] / m / dt if m > 0
-                                   else np.zeros_like(sums['var1'])),
-        'control_variation_tail': (sums['var2'] / m / dt if m > 0
-                                   else np.zeros_like(sums['var2'])),
+        # Spread of each motor's command about its mean [V]: near the limit a busier
+        # command is clipped more often, and each clipped peak is thrust not given.
+        'command_sd_main': _spread(sums['usum1'], sums['usq1'], n),
+        'command_sd_tail': _spread(sums['usum2'], sums['usq2'], n),
         'saturation_main': sums['sat1'] / n,
         'saturation_tail': sums['sat2'] / n,
         'max_abs_u': sums['max_u'],

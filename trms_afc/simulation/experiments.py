@@ -28,8 +28,8 @@ Writes into ``--out``: ``results.json``, ``results.md`` and one PNG per scenario
                            "max_error_pitch", "max_error_yaw", "max_error" [rad]
                            (against the shaped reference),
                            "energy" [V^2 s], "control_variation" [V/s] (mean |du/dt|,
-                           both motors), "control_variation_main", "control_variation_tail",
-                           "saturation_main", "saturation_tail"
+                           both motors), "command_sd_main", "command_sd_tail" [V]
+                           (spread about the mean), "saturation_main", "saturation_tail"
                            (fraction of time at the limit), "max_abs_u" [V], "finite",
                            "recovery_s" (overload scenarios; null: never back),
                            "first_return_s" (the same without the hold: the first
@@ -446,6 +446,29 @@ def write_outputs(results, out: Path, command: str, wall: float,
     return doc
 
 
+def gain_settings(items) -> dict:
+    """
+    Parse ``--set`` items ``CONTROLLER.AXIS.GAIN=VALUE`` into {controller: {axis: {gain: V}}}.
+
+    ValueError names the item that is not of that form or whose value is not a number
+    (names and ranges are checked by ``tuning.override_gains``).
+    """
+    out = {}
+    for item in items:
+        name, sep, value = item.partition('=')
+        parts = name.strip().split('.')
+        try:
+            if not sep or len(parts) != 3 or not all(parts):
+                raise ValueError
+            number = float(value)
+        except ValueError:
+            raise ValueError(f'--set {item!r}: expected CONTROLLER.AXIS.GAIN=VALUE with a '
+                             'number, e.g. afc.yaw.gamma=10') from None
+        kind, axis, gain = parts
+        out.setdefault(kind, {}).setdefault(axis, {})[gain] = number
+    return out
+
+
 def main(argv=None) -> int:
     """Console entry point ``trms_experiments``."""
     parser = argparse.ArgumentParser(description='Run TRMS scenarios (default: the paper '
@@ -472,6 +495,11 @@ def main(argv=None) -> int:
                         help='fly the gains of a trms_tune record (its --out) instead of the '
                              'shipped ones, for the controllers it holds (repeatable: one '
                              'record per controller)')
+    parser.add_argument('--set', action='append', default=None, metavar='CTRL.AXIS.GAIN=V',
+                        dest='gain_settings',
+                        help='fly one gain changed, over the shipped gains or those of '
+                             '--gains and the scenario files (repeatable), e.g. '
+                             'afc.yaw.gamma=10')
     parser.add_argument('--plant', default=None, metavar='YAML',
                         help='fly every scenario on this plant file (trms_identify) instead '
                              'of its preset; the Monte Carlo then spreads around it')
@@ -501,6 +529,11 @@ def main(argv=None) -> int:
                     recorded[kind] = gains
             scenarios = [replace(sc, **{f'{kind}_gains': g for kind, g in recorded.items()})
                          for sc in scenarios]
+        if args.gain_settings is not None:
+            settings = gain_settings(args.gain_settings)
+            scenarios = [replace(sc, **{f'{kind}_gains': tuning.override_gains(
+                kind, axes, sc.gains_for(kind)) for kind, axes in settings.items()})
+                for sc in scenarios]
     except (ScenarioError, plant_file.PlantFileError, ValueError) as err:
         print(f'error: {err}', file=sys.stderr)
         return 2

@@ -146,6 +146,30 @@ def vector_to_gains(kind: str, base, vector: Dict[str, object]):
     return type(base)(**axes)
 
 
+def override_gains(kind: str, axes: Dict[str, Dict[str, float]], base=None):
+    """
+    Return the gains of controller ``kind`` with ``axes`` ({axis: {gain: value}}) set.
+
+    Over ``base`` (default: the shipped gains). ValueError names an unknown controller,
+    axis or gain, or a gain out of its range.
+    """
+    if kind not in DEFAULTS:
+        raise ValueError(f'unknown controller {kind!r} (known: {", ".join(DEFAULTS)})')
+    base = DEFAULTS[kind]() if base is None else base
+    unknown = sorted(set(axes) - set(AXES))
+    if unknown:
+        raise ValueError(f'{kind}: unknown axis {", ".join(unknown)}')
+    try:
+        gains = vector_to_gains(kind, base, {f'{axis}.{name}': value
+                                             for axis, named in axes.items()
+                                             for name, value in named.items()})
+        for axis in AXES:
+            getattr(gains, axis).validate(axis)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f'{kind}: {err}') from None
+    return gains
+
+
 def recorded_gains(path) -> Dict[str, object]:
     """
     Return {controller: gains} of a record (``read_record``) over the shipped gains, checked.
@@ -154,22 +178,10 @@ def recorded_gains(path) -> Dict[str, object]:
     """
     out = {}
     for kind, axes in read_record(path).items():
-        if kind not in DEFAULTS:
-            raise ValueError(f'{path}: unknown controller {kind!r} (known: '
-                             f'{", ".join(DEFAULTS)})')
-        base = DEFAULTS[kind]()
-        unknown = sorted(set(axes) - set(AXES))
-        if unknown:
-            raise ValueError(f'{path}: {kind}: unknown axis {", ".join(unknown)}')
         try:
-            gains = vector_to_gains(kind, base, {f'{axis}.{name}': value
-                                                 for axis, named in axes.items()
-                                                 for name, value in named.items()})
-            for axis in AXES:
-                getattr(gains, axis).validate(axis)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f'{path}: {kind}: {err}') from None
-        out[kind] = gains
+            out[kind] = override_gains(kind, axes)
+        except ValueError as err:
+            raise ValueError(f'{path}: {err}') from None
     return out
 
 
