@@ -132,7 +132,7 @@
         ki: 55.5  # [0, 500]
         kd: 15.5  # [0, 500]
         derivative_cutoff_hz: 9.62  # [0.1, 500]
-        windup_share: 0.5  # [0, 1]
+        windup_share: 0.4  # [0, 1]
         rotor_lead: 0.3  # [0, 5]
         rotor_lead_filter: 0.1  # [0.005, 5]
       yaw:

@@ -245,11 +245,12 @@ def default_gains() -> PidGains:
     score of the shares tried on these gains, the way the AFC's was chosen (docs/tuning.md,
     Anti-windup): 0.1186 rad against 0.1241 with 1 on both axes. Round 12 gave it the AFC's
     rotor lead, as the AFC's round 10 started it (pitch 0.3 s, yaw 0.25 s, filter 0.1 s):
-    0.1028 held out, better than the three searches from there (0.1043-0.1110).
+    0.1028 held out, better than the three searches from there (0.1043-0.1110). Round 13
+    tried the shares again with the lead: pitch 0.4 (yaw 1) scores 0.1020.
     """
     return PidGains(
         pitch=PidAxisGains(kp=1.4, ki=55.5, kd=15.5, derivative_cutoff_hz=9.62,
-                           windup_share=0.5, rotor_lead=0.3, rotor_lead_filter=0.1),
+                           windup_share=0.4, rotor_lead=0.3, rotor_lead_filter=0.1),
         yaw=PidAxisGains(kp=10.5, ki=24.6, kd=11.9, derivative_cutoff_hz=1.69,
                          windup_share=1.0, rotor_lead=0.25, rotor_lead_filter=0.1))
 
