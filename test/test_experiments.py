@@ -359,13 +359,19 @@ def test_trms_tune_tunes_on_a_plant_file(tmp_path):
         tuning.main(['--plant', str(tmp_path / 'missing.yaml')])
 
 
-def test_trms_experiments_flies_every_scenario_on_a_plant_file(tmp_path, monkeypatch, capsys):
-    rig = _plant_file(tmp_path)
+def _scenarios_run(monkeypatch):
+    """Let ``experiments.main`` run nothing; return the list the scenarios it would run go to."""
     seen = []
     monkeypatch.setattr(experiments, 'run_all',
                         lambda scenarios, **k: (seen.extend(scenarios), ([], []))[1])
     monkeypatch.setattr(experiments, 'write_outputs', lambda *a, **k: None)
     monkeypatch.setattr(experiments, 'markdown', lambda *a, **k: '')
+    return seen
+
+
+def test_trms_experiments_flies_every_scenario_on_a_plant_file(tmp_path, monkeypatch, capsys):
+    rig = _plant_file(tmp_path)
+    seen = _scenarios_run(monkeypatch)
     assert experiments.main(['--plant', rig, '--out', str(tmp_path / 'o')]) == 0
     assert seen and all(sc.plant_file == rig for sc in seen)
     seen.clear()
@@ -461,11 +467,7 @@ def test_trms_experiments_flies_the_gains_of_a_tuning_record(tmp_path, monkeypat
     record = tmp_path / 'tuned.json'
     record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 3.5},
                                                     'yaw': {'ki': 50.0}}}}))
-    seen = []
-    monkeypatch.setattr(experiments, 'run_all',
-                        lambda scenarios, **k: (seen.extend(scenarios), ([], []))[1])
-    monkeypatch.setattr(experiments, 'write_outputs', lambda *a, **k: None)
-    monkeypatch.setattr(experiments, 'markdown', lambda *a, **k: '')
+    seen = _scenarios_run(monkeypatch)
     assert experiments.main(['--gains', str(record), '--out', str(tmp_path / 'o')]) == 0
     shipped = pid.default_gains()
     assert seen and all(sc.pid_gains.pitch.kp == 3.5 and sc.pid_gains.yaw.ki == 50.0
@@ -489,11 +491,7 @@ def test_trms_experiments_takes_one_record_per_controller(tmp_path, monkeypatch,
     pid_record.write_text(json.dumps({'pid': {'gains': {'pitch': {'windup_share': 1.0}}}}))
     afc_record = tmp_path / 'afc.json'
     afc_record.write_text(json.dumps({'afc': {'gains': {'yaw': {'lam': 2.0}}}}))
-    seen = []
-    monkeypatch.setattr(experiments, 'run_all',
-                        lambda scenarios, **k: (seen.extend(scenarios), ([], []))[1])
-    monkeypatch.setattr(experiments, 'write_outputs', lambda *a, **k: None)
-    monkeypatch.setattr(experiments, 'markdown', lambda *a, **k: '')
+    seen = _scenarios_run(monkeypatch)
     assert experiments.main(['--gains', str(afc_record), '--gains', str(pid_record),
                              '--out', str(tmp_path / 'o')]) == 0
     assert seen and all(sc.pid_gains.pitch.windup_share == 1.0 and sc.afc_gains.yaw.lam == 2.0
@@ -507,11 +505,7 @@ def test_trms_experiments_takes_one_record_per_controller(tmp_path, monkeypatch,
 def test_trms_experiments_sets_single_gains_over_a_record(tmp_path, monkeypatch, capsys):
     record = tmp_path / 'pid.json'
     record.write_text(json.dumps({'pid': {'gains': {'pitch': {'kp': 3.5}}}}))
-    seen = []
-    monkeypatch.setattr(experiments, 'run_all',
-                        lambda scenarios, **k: (seen.extend(scenarios), ([], []))[1])
-    monkeypatch.setattr(experiments, 'write_outputs', lambda *a, **k: None)
-    monkeypatch.setattr(experiments, 'markdown', lambda *a, **k: '')
+    seen = _scenarios_run(monkeypatch)
     assert experiments.main(['--gains', str(record), '--set', 'afc.yaw.gamma=10',
                              '--set', 'pid.yaw.ki=40', '--out', str(tmp_path / 'o')]) == 0
     shipped = closed_loop.afc.default_gains()
