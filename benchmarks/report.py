@@ -192,6 +192,22 @@ def _node_cost(cost) -> List[str]:
             "above is rclpy's and Fast DDS's."]
 
 
+def _probe_late(rows) -> List[str]:
+    """Name the rows whose messages reached the probe over 5 ms late (its stalls, in latency)."""
+    late = []
+    for r in rows:
+        lat = r.get('latency_ms') or {}
+        js = (lat.get('joint_state_delivery_ms') or {}).get('late_over_5ms', 0)
+        cmd = (lat.get('command_delivery_ms') or {}).get('late_over_5ms', 0)
+        if js or cmd:
+            late.append(f'{r["rate_hz"]:g} Hz {config_label(r)}: {js} joint states, '
+                        f'{cmd} commands')
+    if not late:
+        return []
+    return ['', 'Delivered to the probe over 5 ms late (the probe stalled; the latency of those '
+            'commands contains the stall, the periods do not): ' + '; '.join(late) + '.']
+
+
 def _ros(ros) -> List[str]:
     lines = ['| rate | executor | driver rate [Hz] | driver period error p50 / p99 / max [ms] '
              '| within +/-0.5 ms | skipped ticks | controller rate [Hz] | controller period '
@@ -214,6 +230,7 @@ def _ros(ros) -> List[str]:
             f'{c["achieved_rate_hz"]:.1f} | {c["period_error_ms"]["p99"]:.3f} | '
             f'{lat["median"]:.3f} / {lat["p99"]:.3f} | {cpu["trms_driver"]:.0f} / '
             f'{cpu["afc_controller"]:.0f} / {cpu["reference_generator"]:.0f} |')
+    lines += _probe_late(ros['rows'])
     lines += _node_cost(ros.get('node_cost'))
     lines += ['', f'Each row: {ros["rows"][0]["duration_s"]:g} s measured after a warm-up. '
               'Method (from `benchmarks/ros_loop.py`):', '']

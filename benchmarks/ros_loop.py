@@ -30,6 +30,9 @@ Method:
   stamp to the publish, the delivery of the joint state, the age of the sample when the
   controller's timer fires (its timer is phase-locked to the arrivals, ``phase_lead``
   after them: 0.2 ms by default), the controller step, and the delivery of the command.
+  Beside it, each leg's delivery to the probe (``joint_state_delivery_ms``,
+  ``command_delivery_ms``: median, p99, how many took over 5 ms): commands late with the
+  controller's periods on time are a stall of the probe, which the latency then contains.
 * **Settings**: a row marked with a parameter runs that node with it, the others at their
   defaults. ``tick_mode arrival``: the controller steps in the joint state's callback, so
   the latency has no lead and no timer in it (the default stays ``timer``, issue 12).
@@ -189,6 +192,9 @@ class Probe:
         self.node.destroy_node()
 
 
+PROBE_LATE_NS = 5_000_000     # a delivery to the probe this late is its stall, not the loop's
+
+
 def period_stats(stamps_ns: np.ndarray, seq: np.ndarray, rate: float) -> Dict[str, object]:
     """Period, period error, share within 0.5 ms and skipped ticks of one publisher."""
     if stamps_ns.size < 3:
@@ -230,10 +236,18 @@ def latency_stats(joint_states: np.ndarray, commands: np.ndarray) -> Dict[str, o
     latency = (commands[valid, 1] - js_stamp[idx[valid]]) * 1e-6
     out = percentiles(latency)
     out['samples'] = out.pop('n')
-    out['joint_state_delivery_ms'] = {
-        'median': typical * 1e-6, 'p99': float(np.percentile(delivery, 99) * 1e-6),
-        'late_over_5ms': int(np.count_nonzero(delivery > 5_000_000))}
+    out['joint_state_delivery_ms'] = _delivery(delivery)
+    # The command's own way to the probe: late deliveries here with the controller's
+    # periods on time are the probe's stall, which the latency above then contains.
+    out['command_delivery_ms'] = _delivery(commands[:, 1] - commands[:, 0])
     return out
+
+
+def _delivery(delivery_ns: np.ndarray) -> Dict[str, float]:
+    """Median and p99 [ms] of source-to-probe delivery times, and how many took over 5 ms."""
+    return {'median': float(np.median(delivery_ns) * 1e-6),
+            'p99': float(np.percentile(delivery_ns, 99) * 1e-6),
+            'late_over_5ms': int(np.count_nonzero(delivery_ns > PROBE_LATE_NS))}
 
 
 def run_config(rate: float, executor: str, duration: float, warmup: float, domain_id: int,

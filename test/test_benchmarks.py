@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
@@ -74,6 +75,27 @@ def test_report_says_where_the_commit_is_unknown():
 def test_source_revision_outside_a_checkout(tmp_path, monkeypatch):
     monkeypatch.setattr(machine, 'REPO', tmp_path)
     assert machine.source_revision() is None
+
+
+def test_latency_counts_what_reached_the_probe_late():
+    ms = 1_000_000
+    # Joint states 1 ms apart (stamp, source time, received), delivered in 0.1 ms; each
+    # command 0.3 ms after one (source time, received), the fourth received 9 ms late.
+    stamps = np.arange(6) * ms
+    joint_states = np.stack([stamps, stamps + ms // 20, stamps + ms // 20 + ms // 10], axis=1)
+    sent = stamps[1:] + 3 * ms // 10
+    received = sent + ms // 10
+    received[3] += 9 * ms
+    stats = ros_loop.latency_stats(joint_states, np.stack([sent, received], axis=1))
+    assert stats['joint_state_delivery_ms']['late_over_5ms'] == 0
+    assert stats['command_delivery_ms']['late_over_5ms'] == 1
+    assert stats['command_delivery_ms']['median'] == pytest.approx(0.1)
+    assert stats['max'] == pytest.approx(9.4)        # the late command's latency has the stall
+    row = {'rate_hz': 1000.0, 'executor': 'events', 'settings': {'tick_mode': 'arrival'},
+           'latency_ms': stats}
+    text = ' '.join(report._probe_late([row, dict(row, latency_ms={'samples': 0})]))
+    assert '1000 Hz events, tick_mode arrival: 0 joint states, 1 commands' in text
+    assert report._probe_late([dict(row, latency_ms={'samples': 0})]) == []
 
 
 def test_control_step_rows(quick_results):
