@@ -241,12 +241,12 @@ def default_gains() -> PidGains:
     Round 8 of docs/tuning.md: the best held-out score of the searches whose linearised pitch
     and yaw loops are stable on the paper plant and on 20 plants drawn +/-20 % around it
     (``simulation.linear``); the PIDs of rounds 4 and 5 are linearly unstable near hover
-    and limit-cycle in calm air. Pitch's ``windup_share`` 0.5 (yaw's 1) is the best held-out
-    score of the shares tried on these gains, the way the AFC's was chosen (docs/tuning.md,
-    Anti-windup): 0.1186 rad against 0.1241 with 1 on both axes. Round 12 gave it the AFC's
-    rotor lead, as the AFC's round 10 started it (pitch 0.3 s, yaw 0.25 s, filter 0.1 s):
-    0.1028 held out, better than the three searches from there (0.1043-0.1110). Round 13
-    tried the shares again with the lead: pitch 0.4 (yaw 1) scores 0.1020.
+    and limit-cycle in calm air. Its anti-windup shares were chosen the way the AFC's were
+    (docs/tuning.md, Anti-windup): pitch 0.5, yaw 1 scored 0.1186 rad held out against
+    0.1241 with 1 on both axes. Round 12 gave it the AFC's rotor lead, as the AFC's round 10
+    started it (pitch 0.3 s, yaw 0.25 s, filter 0.1 s): 0.1028 held out, better than the
+    three searches from there (0.1043-0.1110). Round 13 tried the shares again with the
+    lead: pitch 0.4 (yaw 1) scores 0.1020, the best, and ships.
     """
     return PidGains(
         pitch=PidAxisGains(kp=1.4, ki=55.5, kd=15.5, derivative_cutoff_hz=9.62,
