@@ -133,3 +133,15 @@ def test_a_fit_stuck_above_restart_rmse_is_done_again_from_the_base():
     best = min((plain, from_base), key=cost)
     assert chosen.values == best.values
     assert chosen.restarted == (best is from_base)
+
+
+def test_the_ros_excitation_sets_the_gains_the_simulated_one_flies(tmp_path):
+    from trms_afc.schema.controller_parameters import gain_values
+    from trms_afc.schema.controller_parameters import gains
+    params = gain_values(check.pid.default_gains(), 'pid')
+    params.update(check.excitation_parameters())
+    assert gains(params, 'pid') == check.excitation_gains()
+    assert set(check.excitation_parameters()) == {'pid.pitch.rotor_lead', 'pid.yaw.rotor_lead'}
+    cmd = check.bringup_command(tmp_path / 'rig.yaml', tmp_path / 'out')
+    for name, value in check.excitation_parameters().items():
+        assert f'afc_controller:{name}={value}' in cmd

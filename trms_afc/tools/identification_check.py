@@ -29,6 +29,7 @@ from trms_afc.physics import plant_file
 from trms_afc.physics.plant import make_params
 from trms_afc.physics.plant import PRESETS
 from trms_afc.physics.sensing import SensingParams
+from trms_afc.schema.controller_parameters import gain_values
 from trms_afc.simulation import identification as ident
 from trms_afc.simulation.closed_loop import Scenario
 from trms_afc.simulation.closed_loop import simulate
@@ -37,18 +38,24 @@ DRAWN = ('k1', 'k2', 'T11', 'T21', 'Mg', 'B1psi', 'B1phi', 'kc', 'a1', 'b1', 'a2
 # The excitation of the README and of trms_identify's help.
 EXCITATION = {'pitch': ReferenceSpec('multisine', 0.25, 30.0, 0.1, 0.0),
               'yaw': ReferenceSpec('multisine', 1.0, 37.5, 0.0, 0.0)}
+
+
 # The excitation is flown by the shipped PID without its rotor lead (round 12 of
 # docs/tuning.md), as the PID flew it before: the lead tracks the multisine so smoothly that
 # the tail is at its limit far less of the time (1-20 % of the three ROS draws, against
 # 3-49 % without), and the tail's quadratic thrust, the cable and the yaw offset can no
 # longer be told apart (through ROS 1 of 3 draws within every tolerance with the lead, 3 of
 # 3 without).
-EXCITATION_LEAD_OFF = {f'pid.{axis}.rotor_lead': 0.0 for axis in ('pitch', 'yaw')}
-
-
 def excitation_gains() -> pid.PidGains:
     """Return the PID gains that fly the excitation: the shipped ones, the lead off."""
     return pid.without_lead(pid.default_gains())
+
+
+def excitation_parameters() -> dict:
+    """Return the controller node's parameters that differ for ``excitation_gains``."""
+    shipped = gain_values(pid.default_gains(), 'pid')
+    return {name: value for name, value in gain_values(excitation_gains(), 'pid').items()
+            if value != shipped[name]}
 
 
 # Tolerances (issue 16): motor lags and the linear thrust per volt (the motor gains as far
@@ -124,7 +131,7 @@ def bringup_command(plant_path: Path, out: Path, duration: float = 60.0):
     cmd = [sys.executable, '-m', 'trms_afc.tools.bringup', '--controller', 'pid', '--no-wind',
            '--duration', str(duration), '--out', str(out), '--quiet',
            '--set', f'trms_driver:plant_file={plant_path}']
-    for name, value in EXCITATION_LEAD_OFF.items():
+    for name, value in excitation_parameters().items():
         cmd += ['--set', f'afc_controller:{name}={value}']
     for axis, spec in EXCITATION.items():
         cmd += [f'--{axis}-kind', spec.kind, f'--{axis}-amplitude', str(spec.amplitude),
