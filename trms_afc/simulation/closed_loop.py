@@ -192,6 +192,11 @@ def fold_recovery(state: Optional[dict], t: np.ndarray, inside: np.ndarray,
     return out
 
 
+# The sums of ``accumulate`` that two stretches add (the rest: maxima, flags, last values).
+_ADDED = ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'bias1', 'bias2', 'raw', 'f1', 'f2',
+          'usum1', 'usum2', 'usq1', 'usq2', 'var1', 'var2', 'sat1', 'sat2')
+
+
 def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: float,
                recovery: Optional[RecoveryWatch] = None) -> dict:
     """
@@ -224,7 +229,6 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
         'bias1': np.sum(r1, axis=0), 'bias2': np.sum(r2, axis=0),
         'raw': np.sum(raw * raw, axis=0), 'max_raw': np.max(raw, axis=0),
         'f1': np.sum(f1 * f1, axis=0), 'f2': np.sum(f2 * f2, axis=0),
-        'energy': np.sum(u1 * u1 + u2 * u2, axis=0),
         'usum1': np.sum(u1, axis=0), 'usum2': np.sum(u2, axis=0),
         'usq1': np.sum(u1 * u1, axis=0), 'usq2': np.sum(u2 * u2, axis=0),
         'var1': np.sum(np.abs(np.diff(d1, axis=0)), axis=0),
@@ -249,10 +253,7 @@ def accumulate(sums: Optional[dict], series: Dict[str, np.ndarray], u_limit: flo
     if sums is None:
         return part
     out = dict(part)
-    for key in ('n', 'n_diff', 'e1', 'e2', 'euclid', 'r1', 'r2', 'bias1', 'bias2', 'raw', 'f1',
-                'f2', 'energy', 'usum1', 'usum2', 'usq1', 'usq2', 'var1', 'var2', 'sat1',
-                'sat2') + (
-                    ('at_limit',) if recovery is not None else ()):
+    for key in _ADDED + (('at_limit',) if recovery is not None else ()):
         out[key] = sums[key] + part[key]
     for key in ('max_e1', 'max_e2', 'max_euclid', 'max_raw', 'max_u'):
         out[key] = np.maximum(sums[key], part[key])
@@ -297,7 +298,7 @@ def finish(sums: dict, dt: float) -> Dict[str, float]:
         'max_error_pitch': sums['max_e1'],
         'max_error_yaw': sums['max_e2'],
         'max_error': sums['max_euclid'],
-        'energy': sums['energy'] * dt,
+        'energy': (sums['usq1'] + sums['usq2']) * dt,
         # Mean |du/dt| of both motors [V/s]: how much a controller chatters on sensor noise.
         'control_variation': ((sums['var1'] / m + sums['var2'] / m) / dt if m > 0
                               else np.zeros_like(sums['var1'])),
